@@ -1,0 +1,3 @@
+from tactar.cli import main
+
+main()

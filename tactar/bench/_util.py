@@ -1,0 +1,55 @@
+"""Helpers shared by benchmarks: one-core pinning and a figure table."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def pin_one_core() -> str:
+    """Run this process (and OpenCV) on a single core, as the targets are stated."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    try:
+        core = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {core})
+        return f"core {core}"
+    except (AttributeError, OSError):
+        return "unpinned"
+
+
+def percentiles_ms(samples_ns: list[int] | np.ndarray) -> tuple[float, float]:
+    a = np.asarray(samples_ns, dtype=np.float64) / 1e6
+    return float(np.median(a)), float(np.percentile(a, 99))
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One measured figure against its target (lower is better unless ``higher``)."""
+
+    name: str
+    value: float
+    target: float
+    unit: str
+    higher: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return self.value >= self.target if self.higher else self.value <= self.target
+
+    @property
+    def ratio(self) -> float:
+        """value / target (<= 1 meets a ceiling; >= 1 meets a floor)."""
+        return self.value / self.target if self.target else float("inf")
+
+    def line(self) -> str:
+        sign = ">=" if self.higher else "<="
+        mark = "ok  " if self.ok else "MISS"
+        ratio = f", ratio {self.ratio:.2f}" if self.target else ""
+        return (
+            f"{mark} {self.name:52s} {self.value:10.3f} {self.unit:6s} "
+            f"(target {sign} {self.target:g} {self.unit}{ratio})"
+        )

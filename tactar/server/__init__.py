@@ -1,0 +1,56 @@
+"""The teleoperation server: the WebXR page, a REST API and the WebSocket on one origin.
+
+``create_app(settings, rig=...)`` builds the FastAPI app (its lifespan owns the robot,
+sensors and cameras); ``serve(settings)`` runs it with uvicorn; ``ServerThread`` runs it
+on a loopback port in a thread. The wire protocol is docs/protocol.md; its messages are
+in :mod:`tactar.server.protocol`.
+"""
+
+from tactar.server import _messages as protocol
+from tactar.server._app import create_app
+from tactar.server._build import build_rig
+from tactar.server._core import ServerCore
+from tactar.server._rig import (
+    ArrowFeed,
+    ArrowSample,
+    CameraFeed,
+    EpisodeRecorder,
+    NullRecorder,
+    Rig,
+    TactileFeed,
+)
+from tactar.server._run import ServerThread, serve
+from tactar.server._settings import (
+    CameraConfig,
+    SensorConfig,
+    ServeSettings,
+    StreamSettings,
+    load_settings,
+    session_token,
+)
+from tactar.server._tls import certificate_fingerprint, ensure_certificate, lan_addresses
+
+__all__ = [
+    "ArrowFeed",
+    "ArrowSample",
+    "CameraConfig",
+    "CameraFeed",
+    "EpisodeRecorder",
+    "NullRecorder",
+    "Rig",
+    "SensorConfig",
+    "ServeSettings",
+    "ServerCore",
+    "ServerThread",
+    "StreamSettings",
+    "TactileFeed",
+    "build_rig",
+    "certificate_fingerprint",
+    "create_app",
+    "ensure_certificate",
+    "lan_addresses",
+    "load_settings",
+    "protocol",
+    "serve",
+    "session_token",
+]

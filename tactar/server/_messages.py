@@ -1,0 +1,354 @@
+"""Wire messages of the teleoperation protocol (docs/protocol.md), one source of truth.
+
+JSON messages are pydantic models tagged by ``type``; binary frames (arrow arrays, JPEG
+images) are packed and unpacked by :func:`pack_binary` / :func:`unpack_binary`.
+Quaternions on the wire are ``[x, y, z, w]`` (WebXR order), in fields named
+``quaternion_xyzw``; :func:`pose_to_wire` / :func:`pose_from_wire` are the only places that
+convert, through :mod:`tactar.geometry`.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import Annotated, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+from tactar.geometry import Transform, wxyz_to_xyzw, xyzw_to_wxyz
+from tactar.tactile._types import ArrowField
+
+SCHEMA_VERSION = 1
+"""Bumped on any change to a message or the binary layout."""
+
+_Finite = Annotated[float, Field(allow_inf_nan=False)]
+Vec3 = tuple[_Finite, _Finite, _Finite]
+Vec4 = tuple[_Finite, _Finite, _Finite, _Finite]
+
+
+class _Msg(BaseModel):
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+
+class WirePose(_Msg):
+    """A pose on the wire: position (m) and rotation as ``[x, y, z, w]``."""
+
+    position: Vec3
+    quaternion_xyzw: Vec4
+
+
+def pose_to_wire(T: Transform) -> WirePose:
+    """A :class:`Transform` (wxyz inside) as a wire pose (xyzw)."""
+    return WirePose(
+        position=tuple(T.position.tolist()),
+        quaternion_xyzw=tuple(wxyz_to_xyzw(T.quat_wxyz).tolist()),
+    )
+
+
+def pose_from_wire(pose: WirePose) -> Transform:
+    """A wire pose as a :class:`Transform`; raises ValueError for a zero quaternion."""
+    return Transform(
+        position=np.asarray(pose.position, dtype=np.float64),
+        quat_wxyz=xyzw_to_wxyz(np.asarray(pose.quaternion_xyzw, dtype=np.float64)),
+    )
+
+
+# ---------------------------------------------------------------------------- uplink
+
+
+class Buttons(_Msg):
+    """Pressed state of the Quest Touch buttons (xr-standard gamepad mapping)."""
+
+    trigger: bool = False
+    grip: bool = False
+    thumbstick: bool = False
+    primary: bool = False
+    """A on the right controller, X on the left."""
+    secondary: bool = False
+    """B on the right controller, Y on the left."""
+
+
+class Hand(_Msg):
+    """One controller in one XR frame; pose of the grip space in ``local-floor``."""
+
+    tracked: bool
+    position: Vec3 = (0.0, 0.0, 0.0)
+    quaternion_xyzw: Vec4 = (0.0, 0.0, 0.0, 1.0)
+    trigger: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.0
+    grip: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.0
+    buttons: Buttons = Buttons()
+    thumbstick: tuple[
+        Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)],
+        Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)],
+    ] = (0.0, 0.0)
+
+
+class Hello(_Msg):
+    type: Literal["hello"] = "hello"
+    schema_: int = Field(alias="schema")
+    client: Annotated[str, Field(max_length=100)] = ""
+    want_control: bool = True
+
+    model_config = ConfigDict(extra="ignore", frozen=True, populate_by_name=True)
+
+
+class XRFrame(_Msg):
+    """The controller's uplink, one per XR animation frame."""
+
+    type: Literal["xr_frame"] = "xr_frame"
+    seq: Annotated[int, Field(ge=0)]
+    t_client_ms: _Finite
+    hands: dict[Literal["left", "right"], Hand] = Field(default_factory=dict)
+
+
+class Ping(_Msg):
+    type: Literal["ping"] = "ping"
+    t_client_ms: _Finite
+
+
+CommandName = Literal[
+    "start_episode",
+    "stop_episode",
+    "discard_episode",
+    "reset_tactile",
+    "take_control",
+    "release_control",
+]
+
+
+class Command(_Msg):
+    type: Literal["command"] = "command"
+    name: CommandName
+    arm: str | None = None
+
+
+class CalibrationMsg(_Msg):
+    """Set (or reset) the pose of the robot world frame in ``local-floor``."""
+
+    type: Literal["calibration"] = "calibration"
+    action: Literal["set", "reset"] = "set"
+    T_xr_world: WirePose | None = None
+
+
+Uplink = Annotated[Hello | XRFrame | Ping | Command | CalibrationMsg, Field(discriminator="type")]
+UPLINK_TYPES = ("hello", "xr_frame", "ping", "command", "calibration")
+uplink_adapter: TypeAdapter[Hello | XRFrame | Ping | Command | CalibrationMsg] = TypeAdapter(
+    Uplink
+)
+
+
+# -------------------------------------------------------------------------- downlink
+
+
+class ArmInfo(_Msg):
+    name: str
+    hand: Literal["left", "right"]
+    mode: Literal["translation", "translation_yaw", "full"]
+    gripper_max_width_m: float
+
+
+class SensorInfo(_Msg):
+    name: str
+    arm: str
+    kind: Literal["optical", "force"]
+    rate_hz: float
+    marker_count: int
+
+
+class CameraInfo(_Msg):
+    name: str
+    rate_hz: float
+    jpeg_quality: int
+
+
+BUTTON_ACTIONS: dict[str, str] = {
+    "grip": "clutch (hold to move)",
+    "trigger": "gripper",
+    "primary": "start / stop episode",
+    "secondary": "discard episode",
+    "thumbstick": "reset tactile reference",
+}
+
+
+class Welcome(_Msg):
+    type: Literal["welcome"] = "welcome"
+    schema_: int = Field(default=SCHEMA_VERSION, alias="schema")
+    client_id: int
+    role: Literal["control", "watch"]
+    reason: str = ""
+    arms: list[ArmInfo]
+    sensors: list[SensorInfo]
+    cameras: list[CameraInfo]
+    buttons: dict[str, str] = Field(default_factory=lambda: dict(BUTTON_ACTIONS))
+    state_hz: float
+    T_xr_world: WirePose
+
+    model_config = ConfigDict(extra="ignore", frozen=True, populate_by_name=True)
+
+
+class ArmStateMsg(_Msg):
+    T_xr_tcp: WirePose
+    gripper_width_m: float
+    gripper_force_n: float
+    engaged: bool
+    holding: bool
+    fault: str = ""
+
+
+class RecordingStatus(_Msg):
+    state: Literal["idle", "recording"] = "idle"
+    episode: int = 0
+    elapsed_s: float = 0.0
+    saved: int = 0
+    recorder: str = "none"
+
+
+class Echo(_Msg):
+    seq: int
+    t_client_ms: float
+    held_ms: float
+
+
+class StateMsg(_Msg):
+    type: Literal["state"] = "state"
+    t_server_ns: int
+    arms: dict[str, ArmStateMsg]
+    recording: RecordingStatus
+    controller_id: int | None
+    echo: Echo | None = None
+
+
+class Pong(_Msg):
+    type: Literal["pong"] = "pong"
+    t_client_ms: float
+    t_server_ns: int
+
+
+class Event(_Msg):
+    type: Literal["event"] = "event"
+    name: Literal[
+        "control", "recording", "calibration", "tactile_reset", "sensor_stale", "sensor_ok"
+    ]
+    detail: dict[str, object] = Field(default_factory=dict)
+
+
+ErrorCode = Literal[
+    "malformed",
+    "unknown_type",
+    "hello_required",
+    "schema_mismatch",
+    "too_large",
+    "binary_unsupported",
+    "invalid_value",
+    "not_controller",
+    "control_denied",
+]
+
+
+class ErrorMsg(_Msg):
+    type: Literal["error"] = "error"
+    code: ErrorCode
+    message: str
+    seq: int | None = None
+
+
+Downlink = Annotated[
+    Welcome | StateMsg | Pong | Event | ErrorMsg, Field(discriminator="type")
+]
+downlink_adapter: TypeAdapter[Welcome | StateMsg | Pong | Event | ErrorMsg] = TypeAdapter(
+    Downlink
+)
+
+
+def to_json(msg: _Msg) -> str:
+    """Serialise a message with its wire field names (``schema``, not ``schema_``)."""
+    return msg.model_dump_json(by_alias=True)
+
+
+# ---------------------------------------------------------------------------- binary
+
+MAGIC = b"TACT"
+KIND_ARROWS = 1
+KIND_JPEG = 2
+_HEADER = struct.Struct("<4sBBHqqII")
+HEADER_BYTES = _HEADER.size  # 32
+_ARROW_FLOATS = 7
+
+
+@dataclass(frozen=True)
+class BinaryFrame:
+    """A decoded binary downlink frame.
+
+    Attributes:
+        kind: :data:`KIND_ARROWS` or :data:`KIND_JPEG`.
+        name: sensor or camera name.
+        t_capture_ns / t_send_ns: server-clock times (int64 ns).
+        index: frame number within the stream.
+        arrows: (N, 7) float32 ``[sx, sy, sz, ex, ey, ez, heat]`` for arrows, else None.
+        jpeg: the JPEG bytes for a camera frame, else None.
+    """
+
+    kind: int
+    name: str
+    t_capture_ns: int
+    t_send_ns: int
+    index: int
+    arrows: NDArray[np.float32] | None = None
+    jpeg: bytes | None = None
+
+
+def _pad4(n: int) -> int:
+    return (n + 3) & ~3
+
+
+def _pack(kind: int, name: str, t_capture_ns: int, t_send_ns: int, index: int,
+          count: int, payload: bytes) -> bytes:
+    raw = name.encode("utf-8")
+    if len(raw) > 0xFFFF:
+        raise ValueError("stream name too long")
+    header = _HEADER.pack(MAGIC, kind, SCHEMA_VERSION, len(raw), t_capture_ns, t_send_ns,
+                          index & 0xFFFFFFFF, count)
+    return b"".join((header, raw, b"\0" * (_pad4(len(raw)) - len(raw)), payload))
+
+
+def pack_arrows(name: str, field: ArrowField, *, t_capture_ns: int, t_send_ns: int,
+                index: int) -> bytes:
+    """An arrow field (TCP frame) as a kind-1 binary frame."""
+    n = field.count
+    rec = np.empty((n, _ARROW_FLOATS), dtype="<f4")
+    rec[:, 0:3] = field.start_tcp
+    rec[:, 3:6] = field.end_tcp
+    rec[:, 6] = field.heat
+    return _pack(KIND_ARROWS, name, t_capture_ns, t_send_ns, index, n, rec.tobytes())
+
+
+def pack_jpeg(name: str, jpeg: bytes, *, t_capture_ns: int, t_send_ns: int,
+              index: int) -> bytes:
+    """A JPEG image as a kind-2 binary frame."""
+    return _pack(KIND_JPEG, name, t_capture_ns, t_send_ns, index, len(jpeg), jpeg)
+
+
+def unpack_binary(data: bytes) -> BinaryFrame:
+    """Decode a binary frame; raises ValueError when it is not one."""
+    if len(data) < HEADER_BYTES:
+        raise ValueError(f"binary frame shorter than its {HEADER_BYTES}-byte header")
+    magic, kind, version, name_len, t_cap, t_send, index, count = _HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise ValueError("binary frame without the TACT magic")
+    if version != SCHEMA_VERSION:
+        raise ValueError(f"binary frame of schema {version}, expected {SCHEMA_VERSION}")
+    start = HEADER_BYTES + _pad4(name_len)
+    name = data[HEADER_BYTES:HEADER_BYTES + name_len].decode("utf-8")
+    payload = data[start:]
+    if kind == KIND_ARROWS:
+        if len(payload) != count * _ARROW_FLOATS * 4:
+            raise ValueError("arrow payload length does not match its count")
+        arrows = np.frombuffer(payload, dtype="<f4").reshape(count, _ARROW_FLOATS)
+        return BinaryFrame(kind, name, t_cap, t_send, index, arrows=arrows)
+    if kind == KIND_JPEG:
+        if len(payload) != count:
+            raise ValueError("JPEG payload length does not match its count")
+        return BinaryFrame(kind, name, t_cap, t_send, index, jpeg=bytes(payload))
+    raise ValueError(f"unknown binary frame kind {kind}")

@@ -1,0 +1,277 @@
+"""What the server streams and drives: the robot, arrow feeds, cameras and the recorder.
+
+A :class:`Rig` is handed to :func:`tactar.server.create_app`; the app's lifespan opens and
+closes it. Feeds publish from their own threads through a callback; the server moves the
+data onto its event loop. Tests build rigs from doubles; ``tactar serve`` builds one from
+the settings (:func:`tactar.server.build_rig`).
+"""
+
+from __future__ import annotations
+
+import abc
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+
+from tactar.camera import FrameSource
+from tactar.errors import SourceDisconnected
+from tactar.robot import Robot
+from tactar.tactile._profile import SensorProfile
+from tactar.tactile._types import ArrowField, MarkerFrame
+
+log = logging.getLogger("tactar.server")
+
+
+@dataclass(frozen=True)
+class ArrowSample:
+    """One arrow frame of a sensor.
+
+    Attributes:
+        time_ns: capture time of the underlying image (int64 ns, monotonic clock).
+        index: frame number within the sensor.
+        field: arrows in the TCP frame of the sensor's arm.
+        marker_count: markers of the frame (0 for force sensors).
+    """
+
+    time_ns: int
+    index: int
+    field: ArrowField
+    marker_count: int
+
+
+Publish = Callable[[ArrowSample], None]
+
+
+class ArrowFeed(abc.ABC):
+    """A sensor whose frames become arrow fields (optical tactile sensors)."""
+
+    name: str
+    arm: str
+    kind: Literal["optical", "force"] = "optical"
+    rate_hz: float
+    marker_count: int = 0
+
+    @abc.abstractmethod
+    def start(self, publish: Publish) -> None:
+        """Begin delivering samples to ``publish`` (called from the feed's thread)."""
+
+    @abc.abstractmethod
+    def reset_reference(self) -> None:
+        """Take the next frame as the undeformed reference."""
+
+    @abc.abstractmethod
+    def close(self) -> None: ...
+
+
+class TactileFeed(ArrowFeed):
+    """A :class:`tactar.tactile.pipeline.TactilePipeline` as an arrow feed."""
+
+    def __init__(self, profile: SensorProfile, source: FrameSource, *, name: str, arm: str,
+                 realtime: bool = False) -> None:
+        from tactar.tactile.pipeline import TactilePipeline
+
+        self.name = name
+        self.arm = arm
+        self.profile = profile
+        self.rate_hz = float(profile.fps)
+        self.marker_count = profile.markers.count if profile.markers is not None else 0
+        self._publish: Publish | None = None
+        self.pipeline = TactilePipeline(
+            profile, source, name=name, on_frame=self._on_frame, realtime=realtime
+        )
+
+    def _on_frame(self, frame: MarkerFrame) -> None:
+        from tactar.tactile.field import marker_arrows
+
+        if self._publish is None or not frame.frame_valid:
+            return
+        arrows = marker_arrows(self.profile, frame)
+        self._publish(ArrowSample(frame.time_ns, frame.index, arrows, frame.marker_count))
+
+    def start(self, publish: Publish) -> None:
+        self._publish = publish
+        self.pipeline.start()
+
+    def reset_reference(self) -> None:
+        self.pipeline.reset_reference()
+
+    def close(self) -> None:
+        self._publish = None
+        self.pipeline.close()
+
+
+class CameraFeed:
+    """Reads a :class:`FrameSource` on its own thread and publishes JPEGs at ``rate_hz``.
+
+    Encoding happens on this thread, so a camera never holds up the state or arrow streams.
+    """
+
+    def __init__(self, source: FrameSource, *, name: str, rate_hz: float, jpeg_quality: int,
+                 max_width_px: int = 640) -> None:
+        self.source = source
+        self.name = name
+        self.rate_hz = float(rate_hz)
+        self.jpeg_quality = int(jpeg_quality)
+        self.max_width_px = int(max_width_px)
+        self.frames = 0
+        self.errors = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self, publish: Callable[[int, int, bytes], None]) -> None:
+        """``publish(time_ns, index, jpeg)`` is called from the camera thread."""
+        self._thread = threading.Thread(
+            target=self._run, args=(publish,), name=f"camera-{self.name}", daemon=True
+        )
+        self._thread.start()
+
+    def _encode(self, image: np.ndarray) -> bytes:
+        import cv2
+
+        if image.shape[1] > self.max_width_px:
+            scale = self.max_width_px / image.shape[1]
+            size = (self.max_width_px, max(1, round(image.shape[0] * scale)))
+            image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
+        if not ok:
+            raise ValueError("JPEG encoding failed")
+        return buf.tobytes()
+
+    def _run(self, publish: Callable[[int, int, bytes], None]) -> None:
+        period_s = 1.0 / self.rate_hz
+        try:
+            self.source.open()
+        except Exception as exc:  # a camera that cannot open must not stop the server
+            log.error("camera %s did not open: %s", self.name, exc)
+            return
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                frame = self.source.read()
+            except SourceDisconnected as exc:
+                log.warning("camera %s disconnected: %s", self.name, exc)
+                self.errors += 1
+                self._stop.wait(0.5)
+                continue
+            except Exception as exc:
+                log.exception("camera %s failed: %s", self.name, exc)
+                self.errors += 1
+                self._stop.wait(0.5)
+                continue
+            if frame is None:
+                break
+            now = time.monotonic()
+            if now >= next_t:
+                next_t = max(next_t + period_s, now)
+                try:
+                    publish(frame.time_ns, frame.index, self._encode(frame.image))
+                    self.frames += 1
+                except Exception as exc:
+                    log.warning("camera %s frame dropped: %s", self.name, exc)
+                    self.errors += 1
+            self._stop.wait(max(0.0, min(period_s, next_t - time.monotonic())))
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        try:
+            self.source.close()
+        except Exception as exc:
+            log.warning("camera %s did not close cleanly: %s", self.name, exc)
+
+
+class EpisodeRecorder(Protocol):
+    """What the buttons drive. The recorder subsystem implements it; see docs/protocol.md."""
+
+    def start_episode(self) -> None: ...
+    def stop_episode(self) -> None: ...
+    def discard_episode(self) -> None: ...
+    def status(self) -> dict[str, object]:
+        """``state`` ("idle"/"recording"), ``episode``, ``elapsed_s``, ``saved``, ``recorder``."""
+        ...
+
+
+class NullRecorder:
+    """Keeps the episode state machine without writing anything (no recorder attached)."""
+
+    def __init__(self) -> None:
+        self._started_ns: int | None = None
+        self._episode = 0
+        self._saved = 0
+
+    def start_episode(self) -> None:
+        if self._started_ns is None:
+            self._started_ns = time.monotonic_ns()
+
+    def stop_episode(self) -> None:
+        if self._started_ns is not None:
+            self._started_ns = None
+            self._episode += 1
+            self._saved += 1
+
+    def discard_episode(self) -> None:
+        if self._started_ns is not None:
+            self._started_ns = None
+        elif self._saved > 0:
+            self._saved -= 1
+            self._episode -= 1
+
+    def status(self) -> dict[str, object]:
+        recording = self._started_ns is not None
+        elapsed = (time.monotonic_ns() - self._started_ns) * 1e-9 if recording else 0.0
+        return {
+            "state": "recording" if recording else "idle",
+            "episode": self._episode,
+            "elapsed_s": elapsed,
+            "saved": self._saved,
+            "recorder": "none",
+        }
+
+
+@dataclass
+class Rig:
+    """The hardware (or simulation) one server drives.
+
+    Attributes:
+        robot: the arms; the lifespan connects and closes it.
+        feeds: tactile sensors, each attached to an arm of ``robot``.
+        cameras: image streams for the page.
+        recorder: what A / B drive.
+        wrench_profile: force profile (``ft-6axis``) for the per-arm wrench arrow, or None.
+        on_open / on_close: extra hooks (start / stop a simulator thread).
+    """
+
+    robot: Robot
+    feeds: list[ArrowFeed] = field(default_factory=list)
+    cameras: list[CameraFeed] = field(default_factory=list)
+    recorder: EpisodeRecorder = field(default_factory=NullRecorder)
+    wrench_profile: SensorProfile | None = None
+    on_open: list[Callable[[], None]] = field(default_factory=list)
+    on_close: list[Callable[[], None]] = field(default_factory=list)
+
+    def open(self) -> None:
+        self.robot.connect()
+        for hook in self.on_open:
+            hook()
+
+    def close(self) -> None:
+        for feed in self.feeds:
+            _quietly(feed.close, f"sensor {feed.name}")
+        for cam in self.cameras:
+            _quietly(cam.close, f"camera {cam.name}")
+        for hook in self.on_close:
+            _quietly(hook, "close hook")
+        _quietly(self.robot.close, "robot")
+
+
+def _quietly(fn: Callable[[], None], what: str) -> None:
+    try:
+        fn()
+    except Exception as exc:
+        log.warning("%s did not close cleanly: %s", what, exc)

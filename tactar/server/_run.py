@@ -1,0 +1,128 @@
+"""Running the app: ``serve`` (blocking, with the banner) and ``ServerThread`` (tests, bench)."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable
+from types import TracebackType
+
+import uvicorn
+from fastapi import FastAPI
+
+from tactar.server._app import create_app
+from tactar.server._core import ServerCore
+from tactar.server._rig import Rig
+from tactar.server._settings import ServeSettings
+from tactar.server._tls import CertificatePaths, ensure_certificate
+
+
+def _uvicorn_config(app: FastAPI, settings: ServeSettings, cert: CertificatePaths | None,
+                    ) -> uvicorn.Config:
+    return uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=settings.log_level,
+        ssl_certfile=str(cert.cert) if cert else None,
+        ssl_keyfile=str(cert.key) if cert else None,
+        ws_max_size=settings.streams.ws_max_size_bytes,
+        ws_ping_interval=5.0,
+        ws_ping_timeout=10.0,
+        lifespan="on",
+        access_log=False,
+    )
+
+
+def serve(settings: ServeSettings, *, rig: Rig | None = None,
+          on_ready: Callable[[str, CertificatePaths | None], None] | None = None) -> None:
+    """Run until Ctrl-C. ``on_ready(token, cert)`` is called once the server listens."""
+    cert = ensure_certificate(settings.resolved_config_dir() / "tls") if settings.tls else None
+    app = create_app(settings, rig=rig)
+    server = uvicorn.Server(_uvicorn_config(app, settings, cert))
+    if on_ready is not None:
+        original_startup = server.startup
+
+        async def startup(sockets: list[socket.socket] | None = None) -> None:
+            await original_startup(sockets=sockets)
+            if server.started:
+                on_ready(app.state.token, cert)
+
+        server.startup = startup  # type: ignore[method-assign]
+    server.run()
+
+
+class ServerThread:
+    """The real server on a loopback port in a background thread.
+
+    ``settings.port = 0`` picks a free port (read ``port`` afterwards). Use it as a
+    context manager; ``url``, ``ws_url``, ``token`` and ``core`` tell how to reach it.
+    """
+
+    def __init__(self, settings: ServeSettings, *, rig: Rig | None = None,
+                 startup_timeout_s: float = 30.0) -> None:
+        self.settings = settings
+        self.cert = (
+            ensure_certificate(settings.resolved_config_dir() / "tls") if settings.tls else None
+        )
+        self.app = create_app(settings, rig=rig)
+        self.token: str = self.app.state.token
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._sock.bind((settings.host, settings.port))
+        self.port: int = self._sock.getsockname()[1]
+        self._server = uvicorn.Server(_uvicorn_config(self.app, settings, self.cert))
+        self._server.install_signal_handlers = lambda: None  # type: ignore[method-assign]
+        self._thread = threading.Thread(target=self._run, name="tactar-server", daemon=True)
+        self._timeout_s = startup_timeout_s
+        self.error: BaseException | None = None
+
+    def _run(self) -> None:
+        try:
+            self._server.run(sockets=[self._sock])
+        except BaseException as exc:  # surfaced by start()
+            self.error = exc
+
+    @property
+    def scheme(self) -> str:
+        return "https" if self.cert else "http"
+
+    @property
+    def url(self) -> str:
+        return f"{self.scheme}://{self.settings.host}:{self.port}"
+
+    @property
+    def ws_url(self) -> str:
+        ws = "wss" if self.cert else "ws"
+        return f"{ws}://{self.settings.host}:{self.port}/ws"
+
+    @property
+    def core(self) -> ServerCore:
+        """The running server's state (set by the lifespan)."""
+        return self.app.state.core
+
+    def start(self) -> ServerThread:
+        self._thread.start()
+        deadline = time.monotonic() + self._timeout_s
+        while not self._server.started:
+            if self.error is not None or not self._thread.is_alive():
+                raise RuntimeError(f"server failed to start: {self.error!r}")
+            if time.monotonic() > deadline:
+                self.close()
+                raise TimeoutError("server did not start in time")
+            time.sleep(0.01)
+        return self
+
+    def close(self) -> None:
+        self._server.should_exit = True
+        if self._thread.is_alive():
+            self._thread.join(timeout=10.0)
+        self._sock.close()
+
+    def __enter__(self) -> ServerThread:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()

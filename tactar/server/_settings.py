@@ -1,0 +1,125 @@
+"""Typed settings of ``tactar serve``, from a TOML file and/or command-line options."""
+
+from __future__ import annotations
+
+import os
+import secrets
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from tactar.errors import ConfigError
+from tactar.teleop import TeleopSettings
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SensorConfig(_Strict):
+    """A real tactile sensor: a profile and an image source."""
+
+    name: str = Field(min_length=1, max_length=64)
+    profile: str = Field(description="profile name (gelsight-mini) or path to a .toml")
+    source: str = Field(description="camera index, device path or video file")
+    arm: str = "main"
+
+
+class CameraConfig(_Strict):
+    """A real camera streamed to the page."""
+
+    name: str = Field(min_length=1, max_length=64)
+    source: str
+
+
+class StreamSettings(_Strict):
+    state_hz: float = Field(default=60.0, ge=10.0, le=240.0)
+    camera_hz: float = Field(default=15.0, gt=0.0, le=60.0)
+    jpeg_quality: int = Field(default=60, ge=5, le=95)
+    camera_max_width_px: int = Field(default=640, ge=32, le=4096)
+    sensor_stale_s: float = Field(default=0.5, gt=0.0, description="no frame for this long")
+    max_message_bytes: int = Field(default=16 * 1024, ge=1024, le=1024 * 1024)
+    ws_max_size_bytes: int = Field(default=1024 * 1024, ge=16 * 1024)
+    error_repeat_s: float = Field(default=1.0, ge=0.0)
+
+
+class ServeSettings(_Strict):
+    """Everything ``tactar serve`` needs. Paths are relative to the working directory."""
+
+    host: str = "0.0.0.0"
+    port: int = Field(default=8443, ge=0, le=65535)
+    tls: bool = True
+    token: str | None = Field(default=None, description="None: the stored (or a new) token")
+    sim: bool | None = Field(default=None, description="None: sim when no sensors configured")
+    bimanual: bool = False
+    task: str | None = Field(default=None, description="sim task name (tactar.sim tasks)")
+    web_dir: Path | None = Field(default=None, description="None: the repository's web/")
+    calibration_dir: Path = Path("calibration")
+    config_dir: Path | None = Field(default=None, description="None: $XDG_CONFIG_HOME/tactar")
+    log_level: Literal["critical", "error", "warning", "info", "debug"] = "warning"
+    sensors: list[SensorConfig] = Field(default_factory=list)
+    cameras: list[CameraConfig] = Field(default_factory=list)
+    streams: StreamSettings = StreamSettings()
+    teleop: TeleopSettings = TeleopSettings()
+
+    @field_validator("token")
+    @classmethod
+    def _token_strong(cls, v: str | None) -> str | None:
+        if v is not None and len(v) < 8:
+            raise ValueError("token must be at least 8 characters (leave it out for a random one)")
+        return v
+
+    @property
+    def use_sim(self) -> bool:
+        return self.sim if self.sim is not None else not self.sensors
+
+    def resolved_config_dir(self) -> Path:
+        if self.config_dir is not None:
+            return self.config_dir
+        base = os.environ.get("XDG_CONFIG_HOME") or str(Path.home() / ".config")
+        return Path(base) / "tactar"
+
+    def resolved_web_dir(self) -> Path:
+        if self.web_dir is not None:
+            return self.web_dir
+        repo_web = Path(__file__).resolve().parents[2] / "web"
+        return repo_web if repo_web.is_dir() else Path("web")
+
+
+def load_settings(path: str | os.PathLike[str] | None = None, **overrides: object) -> ServeSettings:
+    """Settings from a TOML file (optional) with keyword overrides (None ones are ignored)."""
+    data: dict[str, object] = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config file {p} does not exist")
+        try:
+            data = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"config file {p} is not valid TOML: {exc}") from exc
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return ServeSettings.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(x) for x in first["loc"]) or "(top level)"
+        raise ConfigError(f"serve settings: {where}: {first['msg']}") from exc
+
+
+def session_token(settings: ServeSettings) -> str:
+    """The token of ``settings``, else the one stored in the config dir (made on first run)."""
+    if settings.token is not None:
+        return settings.token
+    path = settings.resolved_config_dir() / "token"
+    if path.is_file():
+        token = path.read_text().strip()
+        if len(token) >= 8:
+            return token
+    path.parent.mkdir(parents=True, exist_ok=True)
+    token = secrets.token_urlsafe(12)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(token + "\n")
+    return token

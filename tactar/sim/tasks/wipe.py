@@ -1,0 +1,206 @@
+"""Wiping: grasp an eraser, wipe a handwriting stroke off a curved vase held mid-air.
+
+The vase is a horizontal cylinder (axis along its body x, away from the robot) held by a
+mocap "hand". The stroke is a zig-zag of marks over the top arc (-40 .. 40 degrees about
+the axis); wiping it needs the eraser to stay normal to the curved surface. A mark is erased when
+an eraser-vase contact point passes within ``ERASE_RADIUS_M`` of it while the total
+eraser-vase normal force is inside ``FORCE_BAND_N``. Score as in the paper: residue at
+the demonstration level (<= 5 % of the marks) -> 1, minor residue (< 1/3) -> 0.5, else 0.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from typing import Any, ClassVar
+
+import numpy as np
+
+from tactar.sim._robot import SimRobot
+from tactar.sim._scene import SceneSpec
+from tactar.sim.tasks._base import (
+    R_DOWN,
+    Commander,
+    Holder,
+    HolderMove,
+    SimTask,
+    body_geoms,
+    contact_normal_force,
+    free_tool_xml,
+    pedestal_xml,
+    pose,
+    random_offset,
+    rot_x,
+)
+
+TOOL_START = np.array([0.42, -0.22, 0.12])
+TOOL_LENGTH_M = 0.045  # TCP -> eraser face along TCP z
+VASE_POS = np.array([0.52, 0.0, 0.17])
+VASE_RADIUS_M = 0.07
+N_MARKS = 30
+MARK_ARC_RAD = math.radians(40.0)
+ERASE_RADIUS_M = 0.012
+FORCE_BAND_N = (2.0, 20.0)
+TARGET_FORCE_N = 6.0
+GRASP_FORCE_N = 25.0
+import os
+KI = float(os.environ.get("KI", "0.0006"))
+
+
+def mark_positions() -> np.ndarray:
+    """(N, 3) marks on the vase surface in the vase frame (a zig-zag along the top arc)."""
+    phi = np.linspace(-MARK_ARC_RAD, MARK_ARC_RAD, N_MARKS)
+    x = 0.008 * np.sin(phi * 9.0)
+    return np.stack([x, -VASE_RADIUS_M * np.sin(phi), VASE_RADIUS_M * np.cos(phi)], axis=1)
+
+
+class WipeTask(SimTask):
+    name: ClassVar[str] = "wipe"
+    default_seconds: ClassVar[float] = 14.0
+
+    def __init__(self, *, variation: str = "none", seed: int = 0) -> None:
+        super().__init__(variation=variation, seed=seed)
+        self.marks = mark_positions()
+        self.erased = np.zeros(N_MARKS, dtype=bool)
+        self.vase_pos = VASE_POS + self.rng.uniform(-0.015, 0.015, 3)
+        self.vase_yaw = float(self.rng.uniform(-0.15, 0.15))
+
+    def scene(self) -> SceneSpec:
+        eraser = (
+            '<geom name="eraser" class="object" type="box" size="0.02 0.014 0.035" '
+            'pos="0 0 0.01" rgba="0.9 0.9 0.95 1" friction="0.6 0.01 0.001" solref="0.02 1"/>'
+        )
+        sites = "".join(
+            f'<site name="mark{i}" pos="{p[0]:.5f} {p[1]:.5f} {p[2]:.5f}" size="0.004" '
+            f'rgba="0.05 0.05 0.6 1"/>'
+            for i, p in enumerate(self.marks)
+        )
+        vase = (
+            '<body name="vase" mocap="true" pos="0.52 0 0.17">'
+            f'<geom name="vase" class="object" type="cylinder" size="{VASE_RADIUS_M} 0.08" '
+            'quat="0.7071068 0 0.7071068 0" rgba="0.75 0.55 0.35 1" solref="0.02 1" friction="0.6 0.01 0.001"/>'
+            f"{sites}</body>"
+        )
+        world = (
+            free_tool_xml("eraser", TOOL_START, eraser, mass_kg=0.03)
+            + pedestal_xml("pedestal", TOOL_START[:2], TOOL_START[2] - TOOL_LENGTH_M)
+            + vase
+        )
+        return SceneSpec(worldbody=world)
+
+    def reset(self, robot: SimRobot) -> None:
+        robot.reset(tcp={"main": pose(TOOL_START)})
+        q = (math.cos(self.vase_yaw / 2), 0.0, 0.0, math.sin(self.vase_yaw / 2))
+        self.holder = Holder(robot, "vase", self.vase_pos, np.array(q))
+        self._eraser = body_geoms(robot, "eraser")
+        self._vase = body_geoms(robot, "vase")
+        self._site0 = robot.model.site("mark0").id
+        self.erased[:] = False
+        robot.model.site_rgba[self._site0 : self._site0 + N_MARKS, 3] = 1.0
+
+    # ------------------------------------------------------------ geometry
+    def surface_pose(self, phi: float, standoff_m: float) -> Any:
+        """TCP pose with the eraser face ``standoff_m`` off the surface at arc angle ``phi``."""
+        T_v = self.holder.T_world_object
+        n_v = np.array([0.0, -math.sin(phi), math.cos(phi)])
+        p_v = (VASE_RADIUS_M + TOOL_LENGTH_M + standoff_m) * n_v
+        R = T_v.rotation @ rot_x(phi) @ R_DOWN
+        return pose(T_v.apply(p_v), R)
+
+    def _tool_gap_m(self, robot: SimRobot) -> float:
+        st = robot.get_state("main")
+        face = st.T_world_tcp.apply(np.array([0.0, 0.0, TOOL_LENGTH_M]))
+        local = self.holder.T_world_object.inverse().apply(face)
+        return float(math.hypot(local[1], local[2]) - VASE_RADIUS_M)
+
+    # ------------------------------------------------------------ per tick
+    def on_tick(self, robot: SimRobot) -> None:
+        t = robot.time_s
+        self.holder.update(t)
+        force, points = contact_normal_force(robot, self._eraser, self._vase)
+        self.max_contact_force_n = max(self.max_contact_force_n, force)
+        if force > 0.5 and self.first_contact_s is None:
+            self.first_contact_s = t
+        if points and FORCE_BAND_N[0] <= force <= FORCE_BAND_N[1]:
+            T_inv = self.holder.T_world_object.inverse()
+            local = T_inv.apply(np.array(points))
+            dist = np.linalg.norm(self.marks[:, None, :] - local[None, :, :], axis=2).min(axis=1)
+            newly = (dist < ERASE_RADIUS_M) & ~self.erased
+            for i in np.flatnonzero(newly):
+                robot.model.site_rgba[self._site0 + i, 3] = 0.0
+            self.erased |= newly
+        self._maybe_perturb(robot, t)
+
+    def _maybe_perturb(self, robot: SimRobot, t: float) -> None:
+        if self.perturbed_at_s is not None or self.variation == "none":
+            return
+        if self.variation == "before-contact":
+            if self.first_contact_s is None and self._tool_gap_m(robot) < 0.03:
+                offset = random_offset(self.rng, min_m=0.02, max_m=0.03, axes=np.eye(3))
+                self.holder.move(HolderMove(t, 0.4, offset))
+                self.perturbed_at_s = t
+        elif self.first_contact_s is not None:
+            if not hasattr(self, "_after_delay"):
+                self._after_delay = float(self.rng.uniform(0.5, 2.0))
+            if t >= self.first_contact_s + self._after_delay:
+                n = self.holder.T_world_object.position - robot.get_state("main").T_world_tcp.position
+                n /= np.linalg.norm(n)
+                side = random_offset(self.rng, min_m=0.0, max_m=0.01, axes=np.eye(3))
+                offset = n * self.rng.uniform(0.015, 0.025) + side
+                self.holder.move(HolderMove(t, 0.3, offset))
+                self.perturbed_at_s = t
+
+    # ------------------------------------------------------------ scoring
+    @property
+    def residue(self) -> float:
+        return float(1.0 - self.erased.mean())
+
+    def score(self) -> float:
+        if self.residue <= 0.05:
+            return 1.0
+        if self.residue < 1.0 / 3.0:
+            return 0.5
+        return 0.0
+
+    def info(self) -> dict[str, Any]:
+        return {"residue": round(self.residue, 4), "marks": N_MARKS}
+
+    # ------------------------------------------------------------ expert
+    def expert(self, robot: SimRobot) -> Iterator[None]:
+        cmd = Commander(robot)
+        yield from cmd.grasp(("main",), force_n=GRASP_FORCE_N)
+        lift = pose(TOOL_START + np.array([0.0, 0.0, 0.08]))
+        yield from cmd.move_to({"main": lift}, speed_m_s=0.2)
+        phi0 = MARK_ARC_RAD + math.radians(8)  # start on the robot's -y side of the arc
+        yield from cmd.move_to({"main": self.surface_pose(phi0, 0.04)}, speed_m_s=0.2)
+        yield from self._wipe(cmd, robot, phi0)
+
+    def _wipe(self, cmd: Commander, robot: SimRobot, phi0: float) -> Iterator[None]:
+        """Sweep the arc back and forth, regulating the normal force from the TCP wrench."""
+        standoff = 0.04
+        phi = phi0
+        direction = -1.0
+        passes = 0
+        omega = float(os.environ.get("OMEGA", "0.05")) / VASE_RADIUS_M  # 5 cm/s along the surface
+        force_f = 0.0
+        in_contact = False
+        while passes < 3:
+            force = -robot.get_state("main").wrench_tcp[2]  # pressing the eraser face
+            force_f += 0.5 * (force - force_f)
+            if not in_contact:
+                standoff -= 0.02 * cmd.dt  # approach at 2 cm/s until the eraser touches
+                in_contact = force_f > FORCE_BAND_N[0]
+            else:
+                rate = float(np.clip(KI * (force_f - TARGET_FORCE_N), -0.02, 0.05))
+                standoff += rate * cmd.dt
+                phi += direction * omega * cmd.dt
+                if force_f < 0.3:
+                    in_contact = False  # lost contact (perturbation): search again
+                if abs(phi) >= phi0 and np.sign(phi) == direction:
+                    direction = -direction
+                    passes += 1
+            standoff = float(np.clip(standoff, -0.015, 0.05))
+            if os.environ.get("DBG"): print(f"{robot.time_s:.2f} F={force:.1f} Ff={force_f:.1f} so={standoff*1000:.1f} gap={self._tool_gap_m(robot)*1000:.1f} phi={math.degrees(phi):.0f} c={in_contact}")
+            cmd.send("main", self.surface_pose(phi, standoff))
+            yield
+        yield from cmd.move_to({"main": self.surface_pose(phi, 0.05)}, speed_m_s=0.1)

@@ -1,0 +1,106 @@
+"""Calibration between WebXR ``local-floor`` and the robot world frame, and its file.
+
+The stored quantity is ``T_xr_world``: the pose of the robot world frame (z-up) in
+``local-floor`` (y-up), as the page aligns it. The default is the standard axis mapping
+(``x_robot = -z_xr, y_robot = -x_xr, z_robot = y_xr``) with the local-floor origin at
+``xr_origin_in_world_m`` in the robot world (the robot base in front of the user).
+
+Controller poses go ``T_world_ctrl = T_cal @ xr_pose_to_robot(p, q)`` where
+``T_cal = T_world_xr @ T_xr_nominal`` is the correction on top of the fixed mapping, as
+docs/conventions.md prescribes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from tactar.errors import ConfigError
+from tactar.geometry import R_ROBOT_FROM_XR, Transform, xr_pose_to_robot
+
+CALIBRATION_FILE = "xr_world.json"
+_FILE_SCHEMA = 1
+
+# The fixed axis mapping as a transform: nominal robot axes <- XR axes.
+_T_NOMINAL_XR = Transform.from_rotation(R_ROBOT_FROM_XR)
+
+
+def default_calibration(xr_origin_in_world_m: ArrayLike) -> XRCalibration:
+    """The fixed axis mapping with the local-floor origin at the given robot-world point."""
+    T_world_xr = Transform(
+        position=np.asarray(xr_origin_in_world_m, dtype=np.float64),
+        quat_wxyz=_T_NOMINAL_XR.quat_wxyz,
+    )
+    return XRCalibration(T_world_xr.inverse(), is_default=True)
+
+
+class XRCalibration:
+    """Maps controller poses into the robot world and TCP poses back into local-floor."""
+
+    def __init__(self, T_xr_world: Transform, *, is_default: bool = True) -> None:
+        self.set(T_xr_world, is_default=is_default)
+
+    def set(self, T_xr_world: Transform, *, is_default: bool = False) -> None:
+        self.T_xr_world = T_xr_world
+        self.T_world_xr = T_xr_world.inverse()
+        self._T_cal = self.T_world_xr @ _T_NOMINAL_XR.inverse()
+        self.is_default = is_default
+
+    def controller_in_world(self, position_xr: ArrayLike, quat_xyzw: ArrayLike) -> Transform:
+        """A WebXR grip pose (local-floor, xyzw) as ``T_world_ctrl``."""
+        return self._T_cal @ xr_pose_to_robot(position_xr, quat_xyzw)
+
+    def tcp_in_xr(self, T_world_tcp: Transform) -> Transform:
+        """``T_xr_tcp``: maps TCP-frame points into local-floor (for rendering)."""
+        return self.T_xr_world @ T_world_tcp
+
+
+def calibration_path(calibration_dir: str | os.PathLike[str]) -> Path:
+    return Path(calibration_dir) / CALIBRATION_FILE
+
+
+def load_calibration(
+    calibration_dir: str | os.PathLike[str], *, xr_origin_in_world_m: ArrayLike
+) -> XRCalibration:
+    """The stored calibration, or the default when there is no file yet."""
+    path = calibration_path(calibration_dir)
+    if not path.is_file():
+        return default_calibration(xr_origin_in_world_m)
+    try:
+        data = json.loads(path.read_text())
+        if data.get("schema") != _FILE_SCHEMA:
+            raise ValueError(f"schema {data.get('schema')!r}, expected {_FILE_SCHEMA}")
+        T = Transform.from_dict(data["T_xr_world"])
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(
+            f"calibration file {path} is unreadable ({exc}); delete it to start from the "
+            "default calibration and calibrate again on the page"
+        ) from exc
+    return XRCalibration(T, is_default=False)
+
+
+def save_calibration(calibration_dir: str | os.PathLike[str], calib: XRCalibration) -> Path:
+    """Write the calibration atomically; returns the file."""
+    path = calibration_path(calibration_dir)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {
+        "schema": _FILE_SCHEMA,
+        "description": "pose of the robot world frame in WebXR local-floor (tactar serve)",
+        "saved_unix_s": time.time(),
+        "T_xr_world": calib.T_xr_world.to_dict(),
+    }
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".xr_world.", suffix=".json")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2)
+    os.replace(tmp, path)
+    return path
+
+
+def delete_calibration(calibration_dir: str | os.PathLike[str]) -> None:
+    calibration_path(calibration_dir).unlink(missing_ok=True)

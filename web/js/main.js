@@ -1,0 +1,312 @@
+// TactAR page: wires the scene, the connection, XR input, calibration, panels and the HUD.
+//
+// URL parameters: token (control token, from `tactar serve`), emulate=quest3 (IWER),
+// devui=0|1 (IWER DevUI; default on unless under automation), panels=world|head,
+// offline=1 (no WebSocket; for the benchmark).
+
+import * as THREE from "three";
+import { Calibration } from "./calibration.js";
+import { Connection, wsUrl } from "./connection.js";
+import { maybeEmulate } from "./emulate.js";
+import { Hud } from "./hud.js";
+import { CameraPanels } from "./panels.js";
+import { commandMessage, KIND_ARROWS, KIND_JPEG, XRFrameMessage } from "./protocol.js";
+import { Viewer } from "./scene.js";
+import { WorkMeter } from "./stats.js";
+import { sampleControllers } from "./xrinput.js";
+import { XRSessions } from "./xrsession.js";
+
+const params = new URLSearchParams(location.search);
+
+class App {
+  constructor(xrDevice) {
+    this.xrDevice = xrDevice;
+    this.viewer = new Viewer(document.getElementById("app"));
+    this.hud = new Hud(document, this.viewer.camera);
+    this.panels = new CameraPanels(this.viewer.scene, this.viewer.camera);
+    this.panels.onError = (name, err) => this.hud.warn(`jpeg:${name}`, `camera ${name}: bad JPEG (${err && err.name})`);
+    if (params.get("panels") === "head") this.panels.setSpace("head");
+    this.uplink = new XRFrameMessage();
+    this.meter = new WorkMeter(2048); // whole per-frame JS work, render excluded
+    this.applyMeter = new WorkMeter(2048); // applying state + arrows + HUD only
+    this.benchMode = false;
+    this.feed = null; // benchmark: injects synthetic server messages before each frame
+
+    // server-side facts
+    this.welcome = null;
+    this.role = "";
+    this.clientId = -1;
+    this.state = null; // newest applied state
+    this.pendingState = null;
+    this.pendingArrows = new Map(); // sensor name -> newest binary frame not yet drawn
+    this.engaged = false;
+    this.badCount = 0;
+    this.loopErrors = 0;
+    this.xrFrames = 0;
+    this.lastXrT = 0;
+
+    this.calibration = new Calibration({
+      send: (t) => this.conn !== null && this.conn.send(t),
+      onChange: () => this._calibrationChanged(),
+    });
+    this._m = new THREE.Matrix4();
+
+    this.conn = null;
+    if (params.get("offline") !== "1") {
+      const detail = xrDevice ? "emulated" : /OculusBrowser/.test(navigator.userAgent) ? "Quest" : "";
+      this.conn = new Connection(wsUrl(location, params.get("token") || ""), {
+        onMessage: (m) => this._onMessage(m),
+        onBinary: (f) => this._onBinary(f),
+        onBad: (b) => this._onBad(b),
+        onStatus: (s) => this.hud.set("conn", s),
+        onClose: (info) => {
+          this.role = "";
+          this.hud.set("role", "");
+          if (info.code === 4001) this.hud.condition("schema", true, `server refused: ${info.reason || "schema mismatch"}; reload`);
+        },
+      }, { wantControl: true, clientDetail: detail });
+      this.conn.open();
+    } else {
+      this.hud.set("conn", "offline");
+    }
+
+    this.xr = new XRSessions(this.viewer, {
+      onStart: (mode) => this._onSessionStart(mode),
+      onEnd: () => this._onSessionEnd(),
+      onStatus: (text) => { document.getElementById("xr-status").textContent = text; },
+      onError: (text) => this.hud.warn("xr", text),
+    });
+    this._bindButtons();
+    this.viewer.renderer.setAnimationLoop((t, frame) => this._frame(t, frame));
+  }
+
+  // ------------------------------------------------------------------ downlink handlers
+
+  _onMessage(m) {
+    if (this.benchMode && (m.type === "state" || m.type === "welcome")) return;
+    switch (m.type) {
+      case "welcome":
+        this.welcome = m;
+        this.role = m.role;
+        this.clientId = m.client_id;
+        this.hud.set("role", m.role);
+        this.hud.condition("watch", m.role !== "control",
+          m.role !== "control" ? `watching only: ${m.reason || "no control token"}` : "");
+        this.hud.condition("schema", false);
+        this.viewer.setRig(m.arms, m.sensors);
+        this.panels.setCameras(m.cameras || []);
+        this.calibration.setFromServer(m.T_xr_world);
+        this.pendingArrows.clear();
+        break;
+      case "state":
+        this.pendingState = m;
+        if (this.conn) this.conn.noteEcho(m.echo, performance.now());
+        break;
+      case "event":
+        this._onEvent(m);
+        break;
+      case "error":
+        if (this.calibration.pending && (m.code === "not_controller" || m.code === "invalid_value" || m.code === "malformed")) {
+          this.calibration.pending = null;
+          this.hud.warn("calib", `calibration not saved: ${m.message || m.code}`);
+        }
+        this.hud.warn(`server:${m.code}`, `server: ${m.code}${m.message ? ` - ${m.message.slice(0, 80)}` : ""}`);
+        break;
+      default:
+        break; // pong: handled by the connection
+    }
+  }
+
+  _onEvent(m) {
+    const d = m.detail || {};
+    switch (m.name) {
+      case "calibration":
+        this.calibration.setFromServer(d.T_xr_world);
+        break;
+      case "sensor_stale":
+      case "sensor_ok": {
+        const stale = m.name === "sensor_stale";
+        const name = String(d.sensor);
+        const s = this.viewer.sensors.get(name);
+        if (s) s.setStale(stale);
+        this.hud.condition(`stale:${name}`, stale, `sensor lost: ${name}`);
+        break;
+      }
+      case "control":
+        this.hud.set("controller", d.controller_id);
+        break;
+      case "recording":
+        break; // the next `state` carries it too
+      case "tactile_reset":
+        this.hud.warn("tactile_reset", "tactile reference reset");
+        break;
+      default:
+        break;
+    }
+  }
+
+  _onBinary(f) {
+    if (this.benchMode) return;
+    if (f.kind === KIND_ARROWS) {
+      const s = this.viewer.sensors.get(f.name);
+      if (!s) { this._onBad({ reason: `arrows for unknown sensor "${f.name}"`, type: "arrows" }); return; }
+      this.pendingArrows.set(f.name, f);
+    } else if (f.kind === KIND_JPEG) {
+      this.panels.onFrame(f);
+    }
+  }
+
+  _onBad(bad) {
+    this.badCount++;
+    this.hud.warn(`bad:${bad.type}`, `dropped ${bad.type} message: ${bad.reason}`);
+  }
+
+  // ------------------------------------------------------------------------ per frame
+
+  /** Apply the newest state and arrows (the per-frame work the benchmark measures). */
+  applyPending() {
+    const st = this.pendingState;
+    if (st !== null) {
+      this.pendingState = null;
+      this.state = st;
+      let engaged = false, holdText = "";
+      const arms = st.arms;
+      for (const name in arms) {
+        const a = arms[name];
+        const view = this.viewer.arms.get(name);
+        if (view) view.setPose(a.T_xr_tcp);
+        if (a.engaged) engaged = true;
+        this.hud.condition(`fault:${name}`, a.fault !== undefined && a.fault !== "",
+          a.fault ? `${name}: ${a.holding ? "safety hold" : "stopped"} - ${a.fault}` : "");
+      }
+      this.engaged = engaged;
+      this.hud.set("clutch", this._clutchText(arms));
+      const r = st.recording;
+      this.hud.set("recording", r.state);
+      this.hud.set("episode", r.episode);
+      this.hud.set("saved", r.saved === undefined ? 0 : r.saved);
+    }
+    if (this.pendingArrows.size > 0) {
+      for (const [name, f] of this.pendingArrows) {
+        const s = this.viewer.sensors.get(name);
+        if (s) s.apply(f.arrows, f.count);
+      }
+      this.pendingArrows.clear();
+    }
+    this.calibration.armsDelta(this.viewer.armsRoot.matrix);
+    this.calibration.frameMatrix(this.viewer.worldFrame.matrix);
+    this.viewer.armsRoot.matrixWorldNeedsUpdate = true;
+    this.viewer.worldFrame.matrixWorldNeedsUpdate = true;
+  }
+
+  _clutchText(arms) {
+    let out = "";
+    for (const name in arms) {
+      const a = arms[name];
+      const t = a.engaged ? "ENGAGED" : a.holding ? "hold" : "free";
+      out = out === "" ? `${name} ${t}` : `${out}, ${name} ${t}`;
+    }
+    return out === "" ? "-" : out;
+  }
+
+  _frame(t, frame) {
+    try {
+      if (this.feed !== null) this.feed();
+      const t0 = performance.now();
+      const session = this.viewer.renderer.xr.getSession();
+      if (frame && session) this._xrFrame(frame, session, t0);
+      const t1 = performance.now();
+      this.applyPending();
+      if (this.conn) {
+        this.conn.tickRate(t0);
+        this.hud.set("rttMs", this.conn.rttMs);
+        this.hud.set("uplinkHz", this.conn.uplinkHz);
+      }
+      this.hud.update(t0, this.viewer.renderer.xr.isPresenting);
+      const t2 = performance.now();
+      this.applyMeter.add(t2 - t1);
+      this.viewer.maybeAimDesktop();
+      this.meter.add(performance.now() - t0);
+      this.viewer.render();
+    } catch (err) {
+      this.loopErrors++;
+      this.hud.warn("loop", `render loop: ${err && err.message}`);
+      if (this.loopErrors < 5) console.error(err);
+    }
+  }
+
+  _xrFrame(frame, session, now) {
+    const ref = this.viewer.renderer.xr.getReferenceSpace();
+    if (!ref) return;
+    this.xrFrames++;
+    const dtS = this.lastXrT > 0 ? (now - this.lastXrT) / 1000 : 0;
+    this.lastXrT = now;
+    sampleControllers(frame, ref, session, this.uplink);
+    if (this.calibration.update(this.uplink, now, dtS, this.engaged)) this._calibrationChanged();
+    if (this.conn !== null && this.role === "control") {
+      this.conn.sendFrame(this.uplink.encode(now), now);
+    }
+  }
+
+  // ---------------------------------------------------------------------- XR sessions
+
+  _onSessionStart(mode) {
+    this.viewer.setPassthrough(mode === "immersive-ar");
+    this.lastXrT = 0;
+    this.hud.dirty = true;
+  }
+
+  _onSessionEnd() {
+    this.viewer.setPassthrough(false);
+    this.viewer.onResize();
+    this.hud.dirty = true;
+  }
+
+  // -------------------------------------------------------------------- page controls
+
+  _bindButtons() {
+    const $ = (id) => document.getElementById(id);
+    $("calib-start").addEventListener("click", () => this.calibration.start());
+    $("calib-save").addEventListener("click", () => this.calibration.save());
+    $("calib-cancel").addEventListener("click", () => this.calibration.cancel());
+    $("calib-reset").addEventListener("click", () => this.calibration.reset());
+    $("panels-space").addEventListener("click", () => {
+      this.panels.setSpace(this.panels.space === "world" ? "head" : "world");
+      $("panels-space").textContent = `Panels: ${this.panels.space}`;
+    });
+  }
+
+  _calibrationChanged() {
+    const c = this.calibration;
+    const $ = (id) => document.getElementById(id);
+    $("calib-start").hidden = c.active;
+    $("calib-save").hidden = !c.active;
+    $("calib-cancel").hidden = !c.active;
+    $("calib-reset").hidden = !c.active;
+    this.hud.set("mode", c.active
+      ? (c.pending === "save" ? "calibrate: saving..." : "CALIBRATE grip drag, A save, B cancel, stick-press reset")
+      : "teleop");
+  }
+
+  command(name, arm = null) {
+    return this.conn !== null && this.conn.send(commandMessage(name, arm));
+  }
+}
+
+async function boot() {
+  let xrDevice = null;
+  try {
+    xrDevice = await maybeEmulate(params);
+  } catch (err) {
+    console.error(err);
+    const el = document.getElementById("fatal");
+    el.textContent = `IWER emulation failed: ${err.message}`;
+    el.hidden = false;
+  }
+  const app = new App(xrDevice);
+  const { installApi } = await import("./api.js");
+  installApi(app, xrDevice);
+  await app.xr.probe();
+}
+
+boot();
