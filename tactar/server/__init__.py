@@ -6,7 +6,7 @@ on a loopback port in a thread. The wire protocol is docs/protocol.md; its messa
 in :mod:`tactar.server.protocol`.
 """
 
-from tactar.server import _messages as protocol
+from tactar.server import protocol
 from tactar.server._app import create_app
 from tactar.server._build import build_rig
 from tactar.server._core import ServerCore

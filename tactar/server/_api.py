@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request
@@ -31,7 +32,7 @@ async def health(core: CoreDep) -> JSONResponse:
 @router.get("/state")
 async def state(core: CoreDep) -> dict[str, object]:
     """Arms (robot world frame, quaternion w,x,y,z), sensors, recording, clients, errors."""
-    return core.api_state()
+    return await asyncio.wrap_future(core.control.call(core.api_state))
 
 
 @router.get("/protocol")
@@ -39,7 +40,7 @@ async def protocol(core: CoreDep) -> JSONResponse:
     """The schema version and the client-independent part of ``welcome``."""
     import json
 
-    info = {k: v for k, v in core.rig_info().items()}
+    info = await asyncio.wrap_future(core.control.call(core.rig_info))
     body = {"schema": SCHEMA_VERSION}
     for key, value in info.items():
         if isinstance(value, list):

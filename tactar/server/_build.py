@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-from types import ModuleType
 
 from tactar.errors import ConfigError
 from tactar.server._rig import CameraFeed, Rig, TactileFeed
@@ -20,61 +19,58 @@ def build_rig(settings: ServeSettings) -> Rig:
     return _real_rig(settings)
 
 
-def _sim_module() -> ModuleType:
-    try:
-        import tactar.sim as sim
-    except ImportError as exc:
-        raise ConfigError(f"the simulator is not available ({exc})") from exc
-    if not hasattr(sim, "SimRobot"):
-        raise ConfigError("tactar.sim does not provide SimRobot yet; cannot run --sim")
-    return sim
+def _camera_feed(source: object, name: str, settings: ServeSettings) -> CameraFeed:
+    s = settings.streams
+    return CameraFeed(source, name=name, rate_hz=s.camera_hz,  # type: ignore[arg-type]
+                      jpeg_quality=s.jpeg_quality, max_width_px=s.camera_max_width_px)
 
 
 def _sim_rig(settings: ServeSettings) -> Rig:
-    sim = _sim_module()
-    factory = getattr(sim, "make_server_rig", None)
-    if factory is not None:
-        parts = factory(bimanual=settings.bimanual, task=settings.task)
+    import tactar.sim as sim
+    from tactar.sim.tasks import make_task
+
+    task = make_task(settings.task) if settings.task else None
+    if task is not None:
+        scene = task.scene()
     else:
-        parts = {"robot": sim.SimRobot()}
-    robot = parts["robot"]
-    feeds = [
-        TactileFeed(profile, source, name=name, arm=arm, realtime=False)
-        for name, arm, profile, source in parts.get("tactile", [])
-    ]
-    cams = [
-        CameraFeed(source, name=name, rate_hz=settings.streams.camera_hz,
-                   jpeg_quality=settings.streams.jpeg_quality,
-                   max_width_px=settings.streams.camera_max_width_px)
-        for name, source in parts.get("cameras", [])
-    ]
+        scene = sim.SceneSpec(arms=sim.BIMANUAL if settings.bimanual else sim.SINGLE_ARM)
+    robot = sim.SimRobot(scene)
+    if task is not None:
+        task.attach(robot)
+    feeds: list[TactileFeed] = []
+    cams: list[CameraFeed] = []
+    for arm in robot.arm_names:
+        if settings.sim_tactile:
+            for k, side in enumerate("ab"):
+                sensor = sim.SimTactileSensor(robot, arm, side, seed=k)
+                feeds.append(TactileFeed(sensor.profile, sensor.source(), name=sensor.name,
+                                         arm=arm))
+        if settings.sim_cameras:
+            name = f"{arm}/wrist"
+            cams.append(_camera_feed(sim.SimCamera(robot, name, fps=settings.streams.camera_hz),
+                                     name, settings))
     rig = Rig(robot=robot, feeds=feeds, cameras=cams, wrench_profile=load_profile("ft-6axis"))
-    if hasattr(robot, "start"):
-        rig.on_open.append(robot.start)
+    rig.on_open.append(robot.start)
     return rig
 
 
 def _real_rig(settings: ServeSettings) -> Rig:
+    import tactar.sim as sim
     from tactar.camera import open_source
 
-    sim = _sim_module()
-    robot = sim.SimRobot()
-    log.warning("no real arm adapter is configured: the arm is simulated, sensors are real")
+    robot = sim.SimRobot(
+        sim.SceneSpec(arms=sim.BIMANUAL if settings.bimanual else sim.SINGLE_ARM)
+    )
+    log.warning("no real arm adapter exists yet: the arm is simulated, the sensors are real")
+    for s in settings.sensors:
+        if s.arm not in robot.arm_names:
+            raise ConfigError(f"sensor {s.name}: arm {s.arm!r} is not one of "
+                              f"{', '.join(robot.arm_names)} (set bimanual = true for two)")
     feeds = [
         TactileFeed(load_profile(s.profile), open_source(s.source), name=s.name, arm=s.arm)
         for s in settings.sensors
     ]
-    cams = [
-        CameraFeed(open_source(c.source), name=c.name, rate_hz=settings.streams.camera_hz,
-                   jpeg_quality=settings.streams.jpeg_quality,
-                   max_width_px=settings.streams.camera_max_width_px)
-        for c in settings.cameras
-    ]
-    for feed in feeds:
-        if feed.arm not in robot.arm_names:
-            raise ConfigError(f"sensor {feed.name}: arm {feed.arm!r} is not one of "
-                              f"{', '.join(robot.arm_names)}")
+    cams = [_camera_feed(open_source(c.source), c.name, settings) for c in settings.cameras]
     rig = Rig(robot=robot, feeds=feeds, cameras=cams, wrench_profile=load_profile("ft-6axis"))
-    if hasattr(robot, "start"):
-        rig.on_open.append(robot.start)
+    rig.on_open.append(robot.start)
     return rig

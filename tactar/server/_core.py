@@ -1,7 +1,11 @@
 """The server's state machine: who controls, what each uplink does, what goes down.
 
-Everything here runs on the event loop thread (robot calls included); sensor and camera
-threads only hand finished binary frames over with ``loop.call_soon_threadsafe``.
+Threads: the event loop only moves bytes (``open_client``, ``receive_*``,
+``close_client`` and the hub). Everything that decides or touches the robot runs on the
+control thread (:mod:`tactar.server._control`): message handling, control hand-over, the
+teleoperator, the deadman and the state tick. Sensor and camera threads pack their binary
+frames themselves. Whatever goes to a client is handed to the loop with
+``loop.call_soon_threadsafe``.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from tactar.server import _messages as m
+from tactar.server._control import ControlThread
 from tactar.server._hub import Client, Hub
 from tactar.server._rig import ArrowSample, Rig
 from tactar.server._settings import ServeSettings
@@ -105,43 +110,76 @@ class ServerCore:
         self.loop: asyncio.AbstractEventLoop | None = None
         self._echo: tuple[int, float, int] | None = None  # seq, t_client_ms, received ns
         self._wrench_index = 0
-        self._tick_task: asyncio.Task[None] | None = None
         self._started_ns = time.monotonic_ns()
+        self._clients: dict[int, Client] = {}  # control thread's view of the connections
+        self.control = ControlThread(self.tick, period_s=1.0 / settings.streams.state_hz)
 
     # ------------------------------------------------------------------ lifetime
 
     async def start(self) -> None:
         self.loop = asyncio.get_running_loop()
         self._started_ns = time.monotonic_ns()
-        self.rig.open()
+        await asyncio.to_thread(self.rig.open)
         for feed in self.rig.feeds:
             feed.start(self._make_arrow_publisher(feed.name))
         for cam in self.rig.cameras:
             cam.start(self._make_camera_publisher(cam.name))
-        self._tick_task = asyncio.create_task(self._tick_loop(), name="tactar-state-tick")
+        self.control.start()
         self.ready = True
 
     async def stop(self) -> None:
         self.ready = False
-        if self._tick_task is not None:
-            self._tick_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._tick_task
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(
+                asyncio.wrap_future(self.control.call(self.teleop.release_all, "server stopping")),
+                timeout=5.0,
+            )
+        await asyncio.to_thread(self.control.stop)
         for client in list(self.hub.clients.values()):
             self.hub.remove(client)
-        self.teleop.release_all("server stopping")
         await asyncio.to_thread(self.rig.close)
 
-    # ------------------------------------------------------------- connections
+    # ---------------------------------------------------- event loop side (I/O)
+
+    def open_client(self, client: Client) -> None:
+        self.hub.add(client)
+        self.control.submit(self._connect, client)
+
+    def receive_text(self, client: Client, text: str) -> None:
+        self.control.submit(self.handle_text, client, text)
+
+    def receive_bytes(self, client: Client, data: bytes) -> None:
+        self.control.submit(self.handle_bytes, client, data)
+
+    def close_client(self, client: Client) -> None:
+        self.hub.remove(client)
+        self.control.submit(self.disconnect, client)
+
+    async def _close_after_flush(self, client: Client, code: int) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 1.0
+        while client.pending and loop.time() < deadline:
+            await asyncio.sleep(0.01)
+        with contextlib.suppress(Exception):
+            await client.ws.close(code=code)
+
+    def _to_loop(self, fn: Callable[..., object], *args: object) -> None:
+        loop = self.loop
+        if loop is None or loop.is_closed():
+            return
+        with contextlib.suppress(RuntimeError):  # the loop is closing
+            loop.call_soon_threadsafe(functools.partial(fn, *args))
+
+    # ------------------------------------------------------ control thread side
 
     def token_ok(self, token: str | None) -> bool:
         return token is not None and secrets.compare_digest(token.encode(), self.token.encode())
 
-    def connect(self, client: Client) -> None:
-        self.hub.add(client)
+    def _connect(self, client: Client) -> None:
+        self._clients[client.id] = client
 
     def disconnect(self, client: Client) -> None:
-        self.hub.remove(client)
+        self._clients.pop(client.id, None)
         if self.controller_id == client.id:
             self.controller_id = None
             self.teleop.release_all("client gone")
@@ -156,10 +194,14 @@ class ServerCore:
         if now - client.last_error_sent.get(code, -1e9) < repeat_s:
             return
         client.last_error_sent[code] = now
-        client.reply(m.to_json(m.ErrorMsg(code=code, message=message, seq=seq)))
+        self._reply(client, m.ErrorMsg(code=code, message=message, seq=seq))
+
+    def _reply(self, client: Client, msg: m._Msg) -> None:
+        self._to_loop(client.reply, m.to_json(msg))
 
     def _event(self, name: str, detail: dict[str, object]) -> None:
-        self.hub.broadcast_reply(m.to_json(m.Event(name=name, detail=detail)))  # type: ignore[arg-type]
+        payload = m.to_json(m.Event(name=name, detail=detail))  # type: ignore[arg-type]
+        self._to_loop(self.hub.broadcast_reply, payload)
 
     # --------------------------------------------------------------- uplink
 
@@ -198,8 +240,8 @@ class ServerCore:
         if isinstance(msg, m.XRFrame):
             self._xr_frame(client, msg)
         elif isinstance(msg, m.Ping):
-            client.reply(m.to_json(m.Pong(t_client_ms=msg.t_client_ms,
-                                          t_server_ns=time.monotonic_ns())))
+            self._reply(client, m.Pong(t_client_ms=msg.t_client_ms,
+                                       t_server_ns=time.monotonic_ns()))
         elif isinstance(msg, m.Command):
             self._command(client, msg)
         elif isinstance(msg, m.CalibrationMsg):
@@ -211,6 +253,7 @@ class ServerCore:
                         f"client speaks schema {msg.schema_}, server {m.SCHEMA_VERSION}; "
                         "reload the page")
             client.close_code = 4001
+            self._to_loop(self._schedule_close, client, 4001)
             return
         client.label = msg.client
         reason = ""
@@ -222,11 +265,16 @@ class ServerCore:
             reason = f"client {self.controller_id} controls; send take_control to take over"
         else:
             self._set_controller(client)
-        client.greeted = True
-        client.reply(m.to_json(self.welcome(client, reason)))
+        welcome = m.to_json(self.welcome(client, reason))
+
+        def greet() -> None:  # on the loop: the welcome goes out before any stream
+            client.reply(welcome)
+            client.greeted = True
+
+        self._to_loop(greet)
 
     def _set_controller(self, client: Client | None) -> None:
-        old = self.hub.clients.get(self.controller_id) if self.controller_id else None
+        old = self._clients.get(self.controller_id) if self.controller_id else None
         if old is not None and old is not client:
             old.role = "watch"
         if client is not None:
@@ -378,6 +426,9 @@ class ServerCore:
             "T_xr_world": m.pose_to_wire(self.calibration.T_xr_world),
         }
 
+    def _schedule_close(self, client: Client, code: int) -> None:
+        asyncio.get_running_loop().create_task(self._close_after_flush(client, code))
+
     def _make_arrow_publisher(self, name: str) -> Callable[[ArrowSample], None]:
         return lambda sample: self.publish_arrows(name, sample)
 
@@ -385,47 +436,21 @@ class ServerCore:
         def publish(time_ns: int, index: int, jpeg: bytes) -> None:
             data = m.pack_jpeg(name, jpeg, t_capture_ns=time_ns,
                                t_send_ns=time.monotonic_ns(), index=index)
-            self._threadsafe(self.hub.broadcast, f"cam/{name}", data, bulk=True)
+            self._to_loop(self.hub.broadcast, f"cam/{name}", data, True)
 
         return publish
-
-    def _threadsafe(self, fn: Callable[..., None], *args: object, **kwargs: object) -> None:
-        loop = self.loop
-        if loop is None or loop.is_closed():
-            return
-        with contextlib.suppress(RuntimeError):  # the loop is closing
-            loop.call_soon_threadsafe(functools.partial(fn, *args, **kwargs))
 
     def publish_arrows(self, name: str, sample: ArrowSample) -> None:
         """Pack one arrow frame and hand it to the loop (any thread)."""
         data = m.pack_arrows(name, sample.field, t_capture_ns=sample.time_ns,
                              t_send_ns=time.monotonic_ns(), index=sample.index)
-
-        def on_loop() -> None:
-            st = self.sensors.get(name)
-            if st is not None:
-                st.frame_time_ns = sample.time_ns
-                st.received_ns = time.monotonic_ns()
-                st.frames += 1
-                st.marker_count = sample.marker_count or st.marker_count
-            self.hub.broadcast(f"arrows/{name}", data)
-
-        self._threadsafe(on_loop)
-
-    async def _tick_loop(self) -> None:
-        period_s = 1.0 / self.settings.streams.state_hz
-        next_t = time.monotonic()
-        while True:
-            try:
-                self.tick(time.monotonic_ns())
-            except Exception:
-                log.exception("state tick failed")
-            next_t += period_s
-            delay = next_t - time.monotonic()
-            if delay < -period_s:  # fell behind: do not burst
-                next_t = time.monotonic()
-                delay = 0.0
-            await asyncio.sleep(max(0.0, delay))
+        self._to_loop(self.hub.broadcast, f"arrows/{name}", data)
+        st = self.sensors.get(name)
+        if st is not None:
+            st.frame_time_ns = sample.time_ns
+            st.received_ns = time.monotonic_ns()
+            st.frames += 1
+            st.marker_count = sample.marker_count or st.marker_count
 
     def tick(self, now_ns: int) -> None:
         """Deadman, sensor staleness, the state and wrench streams."""
@@ -452,7 +477,7 @@ class ServerCore:
             echo = m.Echo(seq=seq, t_client_ms=t_client_ms, held_ms=(now_ns - recv_ns) * 1e-6)
         msg = m.StateMsg(t_server_ns=now_ns, arms=arms, recording=self.recording_status(),
                          controller_id=self.controller_id, echo=echo)
-        self.hub.broadcast("state", m.to_json(msg))
+        self._to_loop(self.hub.broadcast, "state", m.to_json(msg))
 
     def _wrench(self, arm: str, wrench: np.ndarray, now_ns: int) -> None:
         from tactar.tactile.field import wrench_arrows
@@ -469,7 +494,7 @@ class ServerCore:
         st.frames += 1
         data = m.pack_arrows(name, field, t_capture_ns=now_ns, t_send_ns=now_ns,
                              index=self._wrench_index)
-        self.hub.broadcast(f"arrows/{name}", data)
+        self._to_loop(self.hub.broadcast, f"arrows/{name}", data)
 
     def _check_stale(self, now_ns: int) -> None:
         limit_ns = int(self.settings.streams.sensor_stale_s * 1e9)
@@ -485,6 +510,7 @@ class ServerCore:
     # ------------------------------------------------------------- REST view
 
     def api_state(self) -> dict[str, object]:
+        """The REST view (call it on the control thread: ``control.call(core.api_state)``)."""
         arms = {}
         for arm in self.robot.arm_names:
             st = self.robot.get_state(arm)
@@ -522,7 +548,7 @@ class ServerCore:
                     "pending": c.pending,
                     "errors": dict(c.stats.errors),
                 }
-                for c in self.hub.clients.values()
+                for c in list(self._clients.values())
             ],
             "errors": dict(self.errors),
             "calibration": {

@@ -130,7 +130,7 @@ class Hub:
         client.stop()
         self.clients.pop(client.id, None)
 
-    def broadcast(self, key: str, payload: Payload, *, bulk: bool = False) -> None:
+    def broadcast(self, key: str, payload: Payload, bulk: bool = False) -> None:
         for c in list(self.clients.values()):
             c.offer(key, payload, bulk=bulk)
 

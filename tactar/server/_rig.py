@@ -88,10 +88,11 @@ class TactileFeed(ArrowFeed):
     def _on_frame(self, frame: MarkerFrame) -> None:
         from tactar.tactile.field import marker_arrows
 
-        if self._publish is None or not frame.frame_valid:
+        publish = self._publish
+        if publish is None or not frame.frame_valid:
             return
         arrows = marker_arrows(self.profile, frame)
-        self._publish(ArrowSample(frame.time_ns, frame.index, arrows, frame.marker_count))
+        publish(ArrowSample(frame.time_ns, frame.index, arrows, frame.marker_count))
 
     def start(self, publish: Publish) -> None:
         self._publish = publish
@@ -150,7 +151,9 @@ class CameraFeed:
             log.error("camera %s did not open: %s", self.name, exc)
             return
         next_t = time.monotonic()
+        slack_s = 0.3 * period_s  # a frame a little early still counts for its slot
         while not self._stop.is_set():
+            t_read = time.monotonic()
             try:
                 frame = self.source.read()
             except SourceDisconnected as exc:
@@ -166,15 +169,16 @@ class CameraFeed:
             if frame is None:
                 break
             now = time.monotonic()
-            if now >= next_t:
-                next_t = max(next_t + period_s, now)
+            if now >= next_t - slack_s:
+                next_t = max(next_t + period_s, now - slack_s)
                 try:
                     publish(frame.time_ns, frame.index, self._encode(frame.image))
                     self.frames += 1
                 except Exception as exc:
                     log.warning("camera %s frame dropped: %s", self.name, exc)
                     self.errors += 1
-            self._stop.wait(max(0.0, min(period_s, next_t - time.monotonic())))
+            elif now - t_read < 0.001:  # a source that does not block: do not spin
+                self._stop.wait(next_t - slack_s - now)
 
     def close(self) -> None:
         self._stop.set()

@@ -28,6 +28,7 @@ def _uvicorn_config(app: FastAPI, settings: ServeSettings, cert: CertificatePath
         ssl_certfile=str(cert.cert) if cert else None,
         ssl_keyfile=str(cert.key) if cert else None,
         ws_max_size=settings.streams.ws_max_size_bytes,
+        ws_per_message_deflate=False,  # compressing JPEGs and float arrays costs, never pays
         ws_ping_interval=5.0,
         ws_ping_timeout=10.0,
         lifespan="on",

@@ -55,6 +55,8 @@ class ServeSettings(_Strict):
     sim: bool | None = Field(default=None, description="None: sim when no sensors configured")
     bimanual: bool = False
     task: str | None = Field(default=None, description="sim task name (tactar.sim tasks)")
+    sim_tactile: bool = Field(default=True, description="simulated tactile pads (sim only)")
+    sim_cameras: bool = Field(default=True, description="simulated wrist cameras (sim only)")
     web_dir: Path | None = Field(default=None, description="None: the repository's web/")
     calibration_dir: Path = Path("calibration")
     config_dir: Path | None = Field(default=None, description="None: $XDG_CONFIG_HOME/tactar")

@@ -15,8 +15,6 @@ log = logging.getLogger("tactar.server")
 
 router = APIRouter(tags=["websocket"])
 
-_FLUSH_BEFORE_CLOSE_S = 1.0
-
 
 @router.websocket("/ws")
 async def websocket_endpoint(websocket: WebSocket, token: str | None = None) -> None:
@@ -24,7 +22,7 @@ async def websocket_endpoint(websocket: WebSocket, token: str | None = None) -> 
     core: ServerCore = websocket.app.state.core
     await websocket.accept()
     client = Client(core.hub.new_id(), websocket, has_token=core.token_ok(token))
-    core.connect(client)
+    core.open_client(client)
     sender = asyncio.create_task(client.run_sender(), name=f"tactar-send-{client.id}")
     try:
         while True:
@@ -32,24 +30,13 @@ async def websocket_endpoint(websocket: WebSocket, token: str | None = None) -> 
             if event["type"] == "websocket.disconnect":
                 break
             if event.get("text") is not None:
-                core.handle_text(client, event["text"])
+                core.receive_text(client, event["text"])
             elif event.get("bytes") is not None:
-                core.handle_bytes(client, event["bytes"])
-            if client.close_code is not None:
-                await _flush(client)
-                await websocket.close(code=client.close_code)
-                break
+                core.receive_bytes(client, event["bytes"])
     except (WebSocketDisconnect, RuntimeError, OSError) as exc:
         log.debug("client %d receive stopped: %s", client.id, exc)
     finally:
-        core.disconnect(client)
+        core.close_client(client)
         sender.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await sender
-
-
-async def _flush(client: Client) -> None:
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + _FLUSH_BEFORE_CLOSE_S
-    while client.pending and loop.time() < deadline:
-        await asyncio.sleep(0.01)

@@ -51,6 +51,8 @@ class ArmIK:
         self.q_min = _panda.Q_MIN + 0.02
         self.q_max = _panda.Q_MAX - 0.02
         self.damping = damping
+        self._centre = (self.q_max + self.q_min) / 2
+        self._half_span = (self.q_max - self.q_min) / 2
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
 
@@ -73,27 +75,35 @@ class ArmIK:
         R_target: Array,
         *,
         dq_max: Array,
+        max_tcp_step_m: float | None = None,
         q_rest: Array = _panda.Q_HOME,
         null_gain: float = 0.05,
     ) -> Array:
-        """One IK step from ``q`` towards the target, each joint moving at most ``dq_max``."""
+        """One IK step from ``q`` towards the target, each joint moving at most ``dq_max``
+        and the TCP at most ``max_tcp_step_m`` (checked on the forward kinematics, so it
+        also holds near singularities where the linearisation is poor)."""
         pos, R = self.fk(q)
         err = np.concatenate([pos_target - pos, rotation_error(R_target, R)])
         J = self.jacobian()
-        lam2 = self.damping**2
-        JJt = J @ J.T + lam2 * np.eye(6)
-        J_pinv = J.T @ np.linalg.solve(JJt, np.eye(6))
-        dq = J_pinv @ err
-        # secondary task: stay near the rest posture and away from the joint limits
-        span = self.q_max - self.q_min
-        centre = (self.q_max + self.q_min) / 2
-        limit_push = -((q - centre) / (span / 2)) ** 9
+        JJt = J @ J.T
+        JJt[np.diag_indices(6)] += self.damping**2
+        # secondary task: stay near the rest posture and away from the joint limits,
+        # projected into the null space: dq = J+ err + (I - J+ J) null
+        limit_push = -((q - self._centre) / self._half_span) ** 9
         null = null_gain * (q_rest - q) + 0.2 * limit_push
-        dq += (np.eye(7) - J_pinv @ J) @ null
+        sol = np.linalg.solve(JJt, np.column_stack([err, J @ null]))
+        dq = J.T @ (sol[:, 0] - sol[:, 1]) + null
         scale = np.max(np.abs(dq) / dq_max)
         if scale > 1.0:
             dq /= scale
-        return np.clip(q + dq, self.q_min, self.q_max)
+        q_next = np.clip(q + dq, self.q_min, self.q_max)
+        if max_tcp_step_m is not None:
+            for _ in range(4):
+                moved = float(np.linalg.norm(self.fk(q_next)[0] - pos))
+                if moved <= max_tcp_step_m * 1.02:
+                    break
+                q_next = q + (q_next - q) * (max_tcp_step_m / moved)
+        return q_next
 
     def solve(self, q0: Array, pos_target: Array, R_target: Array, *, iterations: int = 300) -> Array:
         """Iterate :meth:`step` to convergence (used to place an arm at reset)."""

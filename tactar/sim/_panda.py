@@ -92,7 +92,7 @@ def pad_specs() -> tuple[PadSpec, PadSpec]:
 
 def _f(v: float | tuple[float, ...] | np.ndarray) -> str:
     arr = np.atleast_1d(np.asarray(v, dtype=float))
-    return " ".join(f"{x:.6g}" for x in arr)
+    return " ".join(f"{x:.10g}" for x in arr)
 
 
 def _rotx_quat(alpha: float) -> tuple[float, float, float, float]:

@@ -16,7 +16,7 @@ from tactar.geometry import Transform, matrix_to_quat, quat_to_matrix
 from tactar.robot import ArmState, GripperCommand, Robot
 from tactar.sim import _panda
 from tactar.sim._ik import ArmIK, rotation_error
-from tactar.sim._safety import SafetyLimits, Workspace, filter_target
+from tactar.sim._safety import SafetyLimits, WarningLimiter, Workspace, filter_target
 from tactar.sim._scene import PHYSICS_DT_S, SceneSpec, build_model
 from tactar.sim._wrench import contact_wrench, held_bodies
 
@@ -46,8 +46,10 @@ class _Arm:
     workspace: Workspace
     q_cmd: Array = field(default_factory=lambda: np.zeros(7))
     target: Transform | None = None
+    target_R: Array = field(default_factory=lambda: np.eye(3))
     sp_pos: Array = field(default_factory=lambda: np.zeros(3))
     sp_R: Array = field(default_factory=lambda: np.eye(3))
+    sp_vel: Array = field(default_factory=lambda: np.zeros(3))
     holding: bool = True
     grip_width_cmd: float = 2 * _panda.FINGER_MAX_M
     grip_ctrl: float = 2 * _panda.FINGER_MAX_M
@@ -95,6 +97,7 @@ class SimRobot(Robot):
         self.data = mujoco.MjData(self.model)
         self.limits = limits or SafetyLimits()
         self.target_smoothing_s = target_smoothing_s
+        self.warnings = WarningLimiter()
         self.substeps = max(1, round(1.0 / (control_hz * PHYSICS_DT_S)))
         self.control_dt_s = self.substeps * PHYSICS_DT_S
         self.lock = threading.RLock()
@@ -224,11 +227,14 @@ class SimRobot(Robot):
                 workspace=a.workspace,
                 limits=self.limits,
                 arm=a.name,
+                warner=self.warnings,
             )
             if accepted is None:
-                self._hold(a)
+                if not a.holding:  # latch the hold pose once; a stream of rejects keeps it
+                    self._hold(a)
                 return None
             a.target = accepted
+            a.target_R = quat_to_matrix(accepted.quat_wxyz)
             a.holding = False
             return accepted
 
@@ -334,6 +340,7 @@ class SimRobot(Robot):
         a.holding = True
         a.q_cmd = d.qpos[a.ik.qpos_adr].copy()
         a.sp_pos, a.sp_R = a.ik.fk(a.q_cmd)
+        a.sp_vel = np.zeros(3)
 
     def _model_set_force_limit(self, a: _Arm, force_n: float) -> None:
         self.model.actuator_forcerange[a.grip_act] = (-force_n, force_n)
@@ -344,12 +351,24 @@ class SimRobot(Robot):
         # First-order smoothing (targets arrive at 10-60 Hz; the setpoint moves every tick),
         # then the Cartesian speed limits.
         dt = self.control_dt_s
+        lim = self.limits
         alpha = min(1.0, dt / self.target_smoothing_s) if self.target_smoothing_s > 0 else 1.0
-        dp = alpha * (a.target.position - a.sp_pos)
-        n = float(np.linalg.norm(dp))
-        max_step = self.limits.max_speed_m_s * dt
-        a.sp_pos = a.sp_pos + (dp if n <= max_step else dp * (max_step / n))
-        R_t = quat_to_matrix(a.target.quat_wxyz)
+        d = a.target.position - a.sp_pos
+        dist = float(np.linalg.norm(d))
+        # speed: smoothing, the speed cap, and braking in time (v <= sqrt(2 a d))
+        speed = min(alpha * dist / dt, lim.max_speed_m_s, np.sqrt(2.0 * lim.max_accel_m_s2 * dist))
+        v_des = d * (speed / dist) if dist > 1e-12 else np.zeros(3)
+        dv = v_des - a.sp_vel
+        dv_n = float(np.linalg.norm(dv))
+        if dv_n > lim.max_accel_m_s2 * dt:
+            dv *= lim.max_accel_m_s2 * dt / dv_n
+        a.sp_vel = a.sp_vel + dv
+        step = a.sp_vel * dt
+        if float(np.linalg.norm(step)) >= dist:  # never overshoot the target
+            a.sp_pos, a.sp_vel = a.target.position.copy(), np.zeros(3)
+        else:
+            a.sp_pos = a.sp_pos + step
+        R_t = a.target_R
         rv = alpha * rotation_error(R_t, a.sp_R)
         ang = float(np.linalg.norm(rv))
         if ang < 1e-12:
@@ -363,9 +382,21 @@ class SimRobot(Robot):
         m, d = self.model, self.data
         dt = self.control_dt_s
         for a in self._arms.values():
+            if a.target is None:  # holding: the joint targets stay where they are
+                d.ctrl[a.joint_act] = a.q_cmd
+                step = GRIPPER_SPEED_M_S * dt
+                a.grip_ctrl += float(np.clip(a.grip_width_cmd - a.grip_ctrl, -step, step))
+                d.ctrl[a.grip_act] = a.grip_ctrl
+                continue
             self._advance_setpoint(a)
             q_meas = d.qpos[a.ik.qpos_adr]
-            q_new = a.ik.step(a.q_cmd, a.sp_pos, a.sp_R, dq_max=_panda.QD_MAX * 0.9 * dt)
+            q_new = a.ik.step(
+                a.q_cmd,
+                a.sp_pos,
+                a.sp_R,
+                dq_max=_panda.QD_MAX * 0.9 * dt,
+                max_tcp_step_m=self.limits.max_speed_m_s * dt,
+            )
             q_new = np.clip(q_new, q_meas - MAX_JOINT_LAG_RAD, q_meas + MAX_JOINT_LAG_RAD)
             # velocity feed-forward through the position servo: kp (q* - q) + kv (qd* - qd)
             qd_ff = (q_new - a.q_cmd) / dt

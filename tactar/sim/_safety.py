@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,6 +11,23 @@ import numpy as np
 from tactar.geometry import Transform, quat_angle
 
 log = logging.getLogger("tactar.sim")
+
+
+class WarningLimiter:
+    """Logs a warning at most once per ``period_s`` per (arm, kind): targets stream at up to
+    60 Hz, and a stream of bad ones must not flood the log."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.period_s = period_s
+        self._last: dict[tuple[str, str], float] = {}
+        self.counts: dict[str, int] = {}
+
+    def warn(self, arm: str, kind: str, msg: str, *args: object) -> None:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        now = time.monotonic()
+        if now - self._last.get((arm, kind), -1e18) >= self.period_s:
+            self._last[(arm, kind)] = now
+            log.warning(msg, *args)
 
 
 @dataclass(frozen=True)
@@ -48,11 +66,13 @@ class Workspace:
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """Per-command limits (SpesRobotics-style jump guard) and setpoint speed limits."""
+    """Per-command limits (SpesRobotics-style jump guard) and the setpoint's speed and
+    acceleration limits (Flexiv caps 0.5 m/s and 1 rad/s)."""
 
     max_jump_m: float = 0.06
     max_jump_rad: float = np.deg2rad(25.0)
     max_speed_m_s: float = 0.5
+    max_accel_m_s2: float = 3.0
     max_angular_speed_rad_s: float = 1.0
 
 
@@ -67,17 +87,20 @@ def filter_target(
     workspace: Workspace,
     limits: SafetyLimits,
     arm: str,
+    warner: WarningLimiter,
 ) -> Transform | None:
     """The target to accept, or None to reject it (the caller then holds).
 
     ``reference`` is the last accepted target, or the measured TCP while holding.
     """
     if not is_finite_pose(T) or np.linalg.norm(T.quat_wxyz) < 0.5:
-        log.warning("arm %s: non-finite target rejected; holding", arm)
+        warner.warn(arm, "nonfinite", "arm %s: non-finite target rejected; holding", arm)
         return None
     p = workspace.clamp(T.position)
     if not np.allclose(p, T.position, atol=1e-9):
-        log.warning(
+        warner.warn(
+            arm,
+            "clamp",
             "arm %s: target %s outside the workspace, clamped to %s",
             arm,
             np.round(T.position, 3).tolist(),
@@ -87,7 +110,9 @@ def filter_target(
     jump_m = float(np.linalg.norm(T.position - reference.position))
     jump_rad = float(quat_angle(T.quat_wxyz, reference.quat_wxyz))
     if jump_m > limits.max_jump_m or jump_rad > limits.max_jump_rad:
-        log.warning(
+        warner.warn(
+            arm,
+            "jump",
             "arm %s: target jump of %.3f m / %.1f deg rejected (limits %.3f m / %.1f deg); holding",
             arm,
             jump_m,

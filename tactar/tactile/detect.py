@@ -57,24 +57,33 @@ class MarkerDetector:
         self._half = half
         self._patch_index: NDArray[np.intp] | None = None
         self._padded_width = -1
+        self._downsample = 2 if r >= 3.0 else 1
         self.last_darkness: NDArray[np.uint8] | None = None
 
     def detect(self, grey: NDArray[np.uint8]) -> NDArray[np.float64]:
         """Marker centres (M, 2) pixel (x, y) in a grey (H, W) uint8 image, any order."""
         darkness = cv2.morphologyEx(grey, cv2.MORPH_BLACKHAT, self._kernel)
         self.last_darkness = darkness
-        otsu, _ = cv2.threshold(darkness, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        # blobs are found at half resolution (4x fewer pixels, noise averaged away);
+        # the sub-pixel centre comes from the full-resolution darkness in _refine
+        f = self._downsample
+        if f > 1:
+            h, w = darkness.shape
+            coarse_map = cv2.resize(darkness, (w // f, h // f), interpolation=cv2.INTER_AREA)
+        else:
+            coarse_map = darkness
+        otsu, _ = cv2.threshold(coarse_map, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
         threshold = max(float(otsu), self.config.min_contrast)
-        _, mask = cv2.threshold(darkness, threshold, 255, cv2.THRESH_BINARY)
+        _, mask = cv2.threshold(coarse_map, threshold, 255, cv2.THRESH_BINARY)
         # Grana's algorithm: 2.5x faster than the default here (no parallel split of a small image)
         count, _, stats, centroids = cv2.connectedComponentsWithStatsWithAlgorithm(
             mask, 8, cv2.CV_32S, cv2.CCL_GRANA
         )
         if count <= 1:
             return np.empty((0, 2))
-        area = stats[1:, cv2.CC_STAT_AREA]
+        area = stats[1:, cv2.CC_STAT_AREA] * (f * f)
         keep = (area >= self._min_area) & (area <= self._max_area)
-        coarse = centroids[1:][keep]
+        coarse = centroids[1:][keep] * f + 0.5 * (f - 1)
         if coarse.shape[0] == 0:
             return np.empty((0, 2))
         return self._refine(darkness, coarse, 0.5 * threshold)

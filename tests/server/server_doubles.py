@@ -12,6 +12,7 @@ import numpy as np
 
 from tactar.camera import Frame, FrameSource
 from tactar.server import ArrowFeed, ArrowSample, ServeSettings
+from tactar.server.protocol import BinaryFrame, unpack_binary
 from tactar.tactile._types import ArrowField
 
 TOKEN = "test-token-0123"
@@ -42,7 +43,8 @@ class ManualFeed(ArrowFeed):
         start[:, 0] = np.linspace(-0.01, 0.01, n)
         end = start + np.float32(0.001)
         self._index += 1
-        self._publish(ArrowSample(t, self._index, ArrowField(start, end, np.full(n, 0.5, np.float32)), n))
+        field = ArrowField(start, end, np.full(n, 0.5, np.float32))
+        self._publish(ArrowSample(t, self._index, field, n))
         return t
 
     def reset_reference(self) -> None:
@@ -55,7 +57,8 @@ class ManualFeed(ArrowFeed):
 class PatternCamera(FrameSource):
     """A live camera of noise images at ``fps`` (so JPEGs are not tiny)."""
 
-    def __init__(self, name: str = "wrist", *, fps: float = 30.0, size: tuple[int, int] = (240, 320)) -> None:
+    def __init__(self, name: str = "wrist", *, fps: float = 30.0,
+                 size: tuple[int, int] = (240, 320)) -> None:
         self.name = name
         self._period = 1.0 / fps
         self._size = size
@@ -117,3 +120,62 @@ def xr_frame(seq: int, *, dx: float = 0.0, grip: bool = False, trigger: float = 
             "thumbstick": [0.0, 0.0],
         }},
     })
+
+
+class WsClient:
+    """A blocking WebSocket client that sorts what arrives by type."""
+
+    def __init__(self, url: str, **kw: object) -> None:
+        from websockets.sync.client import connect
+
+        self.ws = connect(url, open_timeout=10, **kw)
+
+    def send(self, payload: str | bytes) -> None:
+        self.ws.send(payload)
+
+    def next_json(self, kind: str, *, timeout_s: float = 10.0,
+                  where: Callable[[dict], bool] | None = None) -> dict:
+        """The next JSON message of ``type == kind`` (and ``where``), skipping others."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError(f"no {kind!r} message within {timeout_s} s")
+            raw = self.ws.recv(timeout=left)
+            if isinstance(raw, str):
+                msg = json.loads(raw)
+                if msg.get("type") == kind and (where is None or where(msg)):
+                    return msg
+
+    def next_binary(self, *, timeout_s: float = 10.0, name: str | None = None) -> BinaryFrame:
+
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError("no binary frame")
+            raw = self.ws.recv(timeout=left)
+            if isinstance(raw, bytes):
+                frame = unpack_binary(raw)
+                if name is None or frame.name == name:
+                    return frame
+
+    def close(self) -> None:
+        self.ws.close()
+
+    def __enter__(self) -> WsClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def wait_for(predicate: Callable[[], object], *, timeout_s: float = 10.0) -> object:
+    """Poll until ``predicate()`` is truthy (not a timing assertion: a generous bound)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.01)
+    raise TimeoutError("condition not reached")

@@ -1,248 +1,38 @@
-"""Fixtures for the WebXR page tests: the real server on a loopback port, headless Chromium.
-
-The server is the real one (:class:`tactar.server.ServerThread`: uvicorn over a real
-socket). Its rig is built from small doubles kept here: a kinematic arm that reaches every
-accepted target at once, synthetic tactile feeds (7 x 9 markers) and a synthetic camera.
-Browser tests are marked ``browser`` and skip with the reason when Chromium is missing.
-"""
+"""Fixtures of the WebXR page tests (the harness is in web_harness.py)."""
 
 from __future__ import annotations
 
-import json
-import shutil
-import threading
-import time
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from tactar.camera import Frame, FrameSource
-from tactar.geometry import Transform
-from tactar.robot import ArmState, Robot
-from tactar.server import (
-    ArrowFeed,
-    ArrowSample,
-    CameraFeed,
-    Rig,
-    ServerThread,
-    ServeSettings,
+from tests.web.web_harness import (
+    CHROMIUM_ARGS,
+    LiveServer,
+    chromium_path,
+    sim_available,
+    sim_rig,
+    web_ready_reason,
 )
-from tactar.tactile._profile import load_profile
-from tactar.tactile._types import ArrowField
-
-REPO = Path(__file__).resolve().parents[2]
-WEB = REPO / "web"
-TOKEN = "web-test-token-0123"
-
-CHROMIUM_ARGS = [
-    "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--no-first-run",
-]
-
-
-def chromium_path() -> str | None:
-    return shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-def web_ready_reason() -> str | None:
-    """Why the page cannot run here (None when it can)."""
-    if chromium_path() is None:
-        return "Chromium is not installed (apt-get install -y chromium)"
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "Python playwright is not installed (pip install playwright)"
-    if not (WEB / "node_modules" / "three" / "build" / "three.module.js").is_file():
-        return "web/node_modules is missing: run `npm ci` in web/"
-    return None
-
-
-# ------------------------------------------------------------------------- doubles
-
-
-def make_rig(*, arms: tuple[str, ...] = ("main",), sensors_per_arm: int = 2,
-             camera: bool = True):
-    """A :class:`tactar.server.Rig` of doubles; ``rig.feeds`` are :class:`GridFeed`."""
-    robot = KinematicRobot(arms)
-    feeds = [GridFeed(f"{arm}/gel{k}", arm, side=1 - 2 * k)
-             for arm in arms for k in range(sensors_per_arm)]
-    cams = []
-    if camera:
-        cams.append(CameraFeed(SyntheticCamera(), name="scene", rate_hz=10, jpeg_quality=50))
-    return Rig(robot=robot, feeds=feeds, cameras=cams, wrench_profile=load_profile("ft-6axis"))
-
-
-class KinematicRobot(Robot):
-    """Arms that reach every accepted target at once (a double of tactar.robot.Robot)."""
-
-    def __init__(self, arms: tuple[str, ...] = ("main",)) -> None:
-        self._names = tuple(arms)
-        home = {"main": 0.0, "left": 0.2, "right": -0.2}
-        self.tcp = {
-            a: Transform(position=np.array([0.45, home.get(a, 0.0), 0.3]),
-                         quat_wxyz=np.array([0.0, 1.0, 0.0, 0.0]))
-            for a in arms
-        }
-        self.holding = dict.fromkeys(arms, True)
-        self.width = dict.fromkeys(arms, 0.08)
-
-    @property
-    def arm_names(self) -> tuple[str, ...]:
-        return self._names
-
-    def connect(self) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-    def get_state(self, arm: str):
-        w = np.array([3.0, 0.0, -6.0, 0.0, 0.1, 0.0])
-        return ArmState(time_ns=time.monotonic_ns(), T_world_tcp=self.tcp[arm], wrench_tcp=w,
-                        gripper_width_m=self.width[arm], holding=self.holding[arm])
-
-    def set_tcp_target(self, arm: str, T_world_target):
-        self.tcp[arm] = T_world_target
-        self.holding[arm] = False
-        return T_world_target
-
-    def set_gripper(self, arm: str, command) -> None:
-        self.width[arm] = float(command.width_m)
-
-    def hold(self, arm: str) -> None:
-        self.holding[arm] = True
-
-
-class GridFeed(ArrowFeed):
-    """A synthetic optical sensor: 7 x 9 markers on a 20 x 15 mm gel, a swirling field.
-
-    ``paused`` stops publishing (the server then reports the sensor stale).
-    """
-
-    kind = "optical"
-    rate_hz = 25.0
-    marker_count = 63
-
-    def __init__(self, name: str, arm: str, *, side: int = 1) -> None:
-        self.name = name
-        self.arm = arm
-        self.side = side
-        self.paused = threading.Event()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.published = 0
-
-    def start(self, publish) -> None:
-        self._thread = threading.Thread(target=self._run, args=(publish,), daemon=True)
-        self._thread.start()
-
-    def _run(self, publish) -> None:
-        rows, cols = 7, 9
-        c, r = np.meshgrid(np.arange(cols), np.arange(rows))
-        x = (c.ravel() - (cols - 1) / 2) * 0.0022
-        z = (r.ravel() - (rows - 1) / 2) * 0.0022 + 0.02
-        start = np.stack([x, np.full_like(x, 0.012 * self.side), z], axis=1).astype(np.float32)
-        index = 0
-        while not self._stop.wait(1.0 / self.rate_hz):
-            if self.paused.is_set():
-                continue
-            ph = index * 0.1
-            flow = np.stack([-z + 0.02, np.zeros_like(x), x], axis=1) * 0.15 * np.sin(ph)
-            flow[:, 0] += 0.001 * np.cos(ph)
-            end = (start + flow).astype(np.float32)
-            heat = np.clip(np.linalg.norm(flow, axis=1) / 0.004, 0, 1).astype(np.float32)
-            publish(ArrowSample(time.monotonic_ns(), index, ArrowField(start, end, heat), 63))
-            index += 1
-            self.published += 1
-
-    def reset_reference(self) -> None:
-        pass
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-
-
-class SyntheticCamera(FrameSource):
-    """A moving colour gradient, 160 x 120 (a double of tactar.camera.FrameSource)."""
-
-    name = "synthetic"
-
-    def __init__(self) -> None:
-        self.index = 0
-
-    def open(self) -> None:
-        pass
-
-    def read(self):
-        time.sleep(0.05)
-        img = np.zeros((120, 160, 3), np.uint8)
-        img[:, :, 0] = np.linspace(0, 255, 160, dtype=np.uint8)[None, :]
-        img[:, :, 1] = (self.index * 8) % 256
-        img[40:80, 60:100, 2] = 255
-        self.index += 1
-        return Frame(image=img, time_ns=time.monotonic_ns(), index=self.index - 1)
-
-    def close(self) -> None:
-        pass
-
-
-# ------------------------------------------------------------------------- server
-
-
-class LiveServer:
-    """The real server on a loopback port; ``restart()`` brings it back on the same port."""
-
-    def __init__(self, tmp: Path, *, rig_factory=make_rig, port: int = 0) -> None:
-        self.tmp = tmp
-        self.rig_factory = rig_factory
-        self.calibration_dir = tmp / "calibration"
-        self.port = port
-        self.thread = None
-        self.rig = None
-
-    def settings(self):
-        return ServeSettings(host="127.0.0.1", port=self.port, tls=False, token=TOKEN,
-                             calibration_dir=self.calibration_dir, config_dir=self.tmp / "cfg",
-                             web_dir=WEB, log_level="warning")
-
-    def start(self) -> LiveServer:
-        self.rig = self.rig_factory()
-        self.thread = ServerThread(self.settings(), rig=self.rig).start()
-        self.port = self.thread.port
-        return self
-
-    def stop(self) -> None:
-        if self.thread is not None:
-            self.thread.close()
-            self.thread = None
-
-    def restart(self, *, down_s: float = 0.0) -> None:
-        self.stop()
-        time.sleep(down_s)
-        self.start()
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    def page_url(self, **params: str) -> str:
-        q = {"emulate": "quest3", "token": TOKEN, **params}
-        return self.url + "/?" + "&".join(f"{k}={v}" for k, v in q.items())
-
-    def api_state(self) -> dict:
-        with urllib.request.urlopen(self.url + "/api/state", timeout=5) as r:
-            return json.loads(r.read())
 
 
 @pytest.fixture
 def live_server(tmp_path: Path) -> Iterator[LiveServer]:
     srv = LiveServer(tmp_path).start()
+    try:
+        yield srv
+    finally:
+        srv.stop()
+
+
+@pytest.fixture
+def sim_server(tmp_path: Path) -> Iterator[LiveServer]:
+    """The real server driving the MuJoCo simulator."""
+    reason = sim_available()
+    if reason is not None:
+        pytest.skip(reason)
+    srv = LiveServer(tmp_path, rig_factory=sim_rig).start()
     try:
         yield srv
     finally:
@@ -281,18 +71,3 @@ def page(browser):
         ctx.close()
 
 
-def open_page(pg, url: str, *, enter_ar: bool = True) -> None:
-    """Load the page, wait for `window.tactar`, optionally click Enter AR and wait for XR."""
-    pg.goto(url)
-    pg.wait_for_function("window.tactar && window.tactar.ready", timeout=20_000)
-    if enter_ar:
-        pg.wait_for_function("!document.getElementById('enter-ar').disabled", timeout=10_000)
-        pg.click("#enter-ar")
-        pg.wait_for_function("tactar.session().presenting && tactar.stats().xrFrames > 5",
-                             timeout=15_000)
-
-
-def wait_for(pg, expr: str, timeout_ms: int = 10_000, arg=None):
-    """Wait until the page expression is truthy; returns its value."""
-    handle = pg.wait_for_function(expr, arg=arg, timeout=timeout_ms)
-    return handle.json_value()

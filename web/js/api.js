@@ -46,6 +46,11 @@ export function installApi(app, xrDevice) {
     enterXR: (mode = "immersive-ar") => app.xr.start(mode).then((s) => s !== null),
     exitXR: () => (app.xr.session ? app.xr.session.end() : Promise.resolve()),
     command: (name, arm = null) => app.command(name, arm),
+    /** Tests: feed a raw downlink frame (string or ArrayBuffer) through the socket handler. */
+    injectRaw: (data) => {
+      if (!app.conn) throw new Error("offline page has no connection");
+      app.conn._onMessage(data);
+    },
 
     calibration: {
       start: () => app.calibration.start(),
@@ -61,6 +66,8 @@ export function installApi(app, xrDevice) {
     },
     panels: {
       setSpace: (s) => app.panels.setSpace(s),
+      /** Re-place the world row in front of the headset at the next XR frame. */
+      placeInFront: () => { app.placePanels = true; },
       status: () => {
         const out = { space: app.panels.space, decoded: app.panels.decoded, panels: {} };
         for (const [name, p] of app.panels.panels) out.panels[name] = { frames: p.frames, visible: p.mesh.visible };

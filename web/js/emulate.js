@@ -6,6 +6,9 @@
 
 const DEVICES = { quest3: "metaQuest3", quest2: "metaQuest2", questpro: "metaQuestPro" };
 
+/** The DevUI instance when one was created (kept alive here). */
+export let devUI = null;
+
 /** Install the emulated runtime if the URL asks for it; returns the XRDevice or null. */
 export async function maybeEmulate(params) {
   const which = params.get("emulate");
@@ -18,8 +21,9 @@ export async function maybeEmulate(params) {
   device.installRuntime({ forceInstall: true });
   const wantDevUI = params.has("devui") ? params.get("devui") !== "0" : !navigator.webdriver;
   if (wantDevUI) {
+    // the DevUI bundles its own three.js copy: three warns about two instances; harmless
     const { DevUI } = await import("@iwer/devui");
-    device.devui = new DevUI(device);
+    devUI = new DevUI(device);
   } else {
     device.controlMode = "programmatic";
   }

@@ -46,7 +46,7 @@ export class Hud {
       map: this.texture, transparent: true, depthTest: false, depthWrite: false,
     });
     this.panel = new THREE.Mesh(new THREE.PlaneGeometry(0.32, 0.2), mat);
-    this.panel.position.set(-0.22, -0.16, -0.8);
+    this.panel.position.set(-0.26, -0.2, -0.8);
     this.panel.rotation.set(0.15, 0.25, 0);
     this.panel.renderOrder = 10;
     this.panel.visible = false;

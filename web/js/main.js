@@ -30,6 +30,7 @@ class App {
     this.meter = new WorkMeter(2048); // whole per-frame JS work, render excluded
     this.applyMeter = new WorkMeter(2048); // applying state + arrows + HUD only
     this.benchMode = false;
+    this.placePanels = false;
     this.feed = null; // benchmark: injects synthetic server messages before each frame
 
     // server-side facts
@@ -239,9 +240,14 @@ class App {
     const ref = this.viewer.renderer.xr.getReferenceSpace();
     if (!ref) return;
     this.xrFrames++;
+    if (this.placePanels) {
+      this.placePanels = false;
+      const cam = this.viewer.renderer.xr.getCamera();
+      this.panels.placeInFront(cam.position, cam.quaternion);
+    }
     const dtS = this.lastXrT > 0 ? (now - this.lastXrT) / 1000 : 0;
     this.lastXrT = now;
-    sampleControllers(frame, ref, session, this.uplink);
+    sampleControllers(frame, ref, session, this.uplink, this.xrDevice !== null);
     if (this.calibration.update(this.uplink, now, dtS, this.engaged)) this._calibrationChanged();
     if (this.conn !== null && this.role === "control") {
       this.conn.sendFrame(this.uplink.encode(now), now);
@@ -253,6 +259,7 @@ class App {
   _onSessionStart(mode) {
     this.viewer.setPassthrough(mode === "immersive-ar");
     this.lastXrT = 0;
+    this.placePanels = true; // in front of wherever the user stands
     this.hud.dirty = true;
   }
 

@@ -57,6 +57,21 @@ export class CameraPanels {
     this.layout();
   }
 
+  /**
+   * Put the world row `distanceM` in front of the head, level, facing the user (called on
+   * the first XR frame of a session, and from the page's "place panels" control).
+   */
+  placeInFront(headPosition, headQuaternion, distanceM = 1.1, drop = -0.12) {
+    // forward = -z of the head, flattened to the floor plane
+    const fx = -2 * (headQuaternion.x * headQuaternion.z + headQuaternion.w * headQuaternion.y);
+    const fz = -(1 - 2 * (headQuaternion.x * headQuaternion.x + headQuaternion.y * headQuaternion.y));
+    const n = Math.hypot(fx, fz) || 1;
+    const yaw = Math.atan2(-fx / n, -fz / n);
+    this.worldRoot.position.set(headPosition.x + (fx / n) * distanceM, headPosition.y - drop,
+      headPosition.z + (fz / n) * distanceM);
+    this.worldRoot.rotation.set(0, yaw, 0);
+  }
+
   setSpace(space) {
     if (space !== "world" && space !== "head") throw new Error(`panel space ${space}?`);
     this.space = space;

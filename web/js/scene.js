@@ -15,7 +15,7 @@ import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 import { ArrowField } from "./arrows.js";
 
-export const TCP_SPHERE_RADIUS_M = 0.012;
+export const TCP_SPHERE_RADIUS_M = 0.01;
 
 function axes(length, radius) {
   const g = new THREE.Group();
@@ -116,7 +116,10 @@ export class ArmView {
     this.tcp.visible = false; // until the first pose arrives
     this.sphere = new THREE.Mesh(
       new THREE.SphereGeometry(TCP_SPHERE_RADIUS_M, 24, 16),
-      new THREE.MeshLambertMaterial({ color: 0xffffff, emissive: 0x666666 }),
+      // translucent: during calibration the real TCP must show through it
+      new THREE.MeshLambertMaterial({
+        color: 0xffffff, emissive: 0x666666, transparent: true, opacity: 0.55, depthWrite: false,
+      }),
     );
     this.sphere.name = `sphere:${name}`;
     this.tcp.add(this.sphere);

@@ -31,9 +31,12 @@ function resetHand(h) {
 
 /**
  * Fill `msg` (XRFrameMessage) from `frame`. Returns the number of tracked hands.
- * A pose with non-finite numbers counts as not tracked (the server holds the arm).
+ * A pose with non-finite numbers, or with `emulatedPosition` (a Quest controller out of
+ * its cameras' sight, position extrapolated), counts as not tracked: the server holds.
+ * Under IWER every pose is flagged emulated (the whole device is), so `emulatedDevice`
+ * ignores the flag; tracking loss is emulated there by disconnecting the controller.
  */
-export function sampleControllers(frame, refSpace, session, msg) {
+export function sampleControllers(frame, refSpace, session, msg, emulatedDevice = false) {
   const left = msg.hand("left");
   const right = msg.hand("right");
   resetHand(left);
@@ -45,23 +48,22 @@ export function sampleControllers(frame, refSpace, session, msg) {
     if (src.handedness !== "left" && src.handedness !== "right") continue;
     const h = src.handedness === "left" ? left : right;
     const gp = src.gamepad;
-    if (gp) {
-      const bt = gp.buttons;
-      h.trigger = buttonValue(bt, 0);
-      h.grip = buttonValue(bt, 1);
-      h.buttons.trigger = buttonPressed(bt, 0);
-      h.buttons.grip = buttonPressed(bt, 1);
-      h.buttons.thumbstick = buttonPressed(bt, 3);
-      h.buttons.primary = buttonPressed(bt, 4);
-      h.buttons.secondary = buttonPressed(bt, 5);
-      const ax = gp.axes;
-      h.thumbstick[0] = ax.length > 2 && fin(ax[2]) ? clamp11(ax[2]) : 0;
-      h.thumbstick[1] = ax.length > 3 && fin(ax[3]) ? clamp11(ax[3]) : 0;
-    }
+    if (!gp) continue; // tracked hands or gaze: no buttons, never a driving controller
+    const bt = gp.buttons;
+    h.trigger = buttonValue(bt, 0);
+    h.grip = buttonValue(bt, 1);
+    h.buttons.trigger = buttonPressed(bt, 0);
+    h.buttons.grip = buttonPressed(bt, 1);
+    h.buttons.thumbstick = buttonPressed(bt, 3);
+    h.buttons.primary = buttonPressed(bt, 4);
+    h.buttons.secondary = buttonPressed(bt, 5);
+    const ax = gp.axes;
+    h.thumbstick[0] = ax.length > 2 && fin(ax[2]) ? clamp11(ax[2]) : 0;
+    h.thumbstick[1] = ax.length > 3 && fin(ax[3]) ? clamp11(ax[3]) : 0;
     const space = src.gripSpace || src.targetRaySpace;
     if (!space) continue;
     const pose = frame.getPose(space, refSpace);
-    if (!pose || pose.emulatedPosition) continue;
+    if (!pose || (pose.emulatedPosition && !emulatedDevice)) continue;
     const p = pose.transform.position, q = pose.transform.orientation;
     if (!(fin(p.x) && fin(p.y) && fin(p.z) && fin(q.x) && fin(q.y) && fin(q.z) && fin(q.w))) continue;
     if (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w < 1e-12) continue;

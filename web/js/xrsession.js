@@ -55,10 +55,8 @@ export class XRSessions {
 
   async start(mode) {
     if (this.session) return this.session;
-    const init = {
-      requiredFeatures: ["local-floor"],
-      optionalFeatures: ["hand-tracking"],
-    };
+    // no hand tracking: a hand has no grip button, and the clutch must stay on a button
+    const init = { requiredFeatures: ["local-floor"] };
     let session;
     try {
       session = await navigator.xr.requestSession(mode, init);

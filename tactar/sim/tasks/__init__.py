@@ -2,20 +2,25 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from tactar.errors import ConfigError
 from tactar.sim.tasks._base import VARIATIONS, SimTask
+from tactar.sim.tasks.lift import LiftTask
+from tactar.sim.tasks.peel import PeelTask
 from tactar.sim.tasks.wipe import WipeTask
 
-TASKS: dict[str, type[SimTask]] = {WipeTask.name: WipeTask}
+TASKS: dict[str, type[SimTask]] = {t.name: t for t in (LiftTask, PeelTask, WipeTask)}
 
 
-def make_task(name: str, *, variation: str = "none", seed: int = 0) -> SimTask:
-    """A task by name ("wipe", "peel", "lift")."""
+def make_task(name: str, *, variation: str = "none", seed: int = 0, **options: Any) -> SimTask:
+    """A task by name ("wipe", "peel", "lift"); ``options`` go to its constructor
+    (``cup="hard"`` for lift)."""
     try:
         cls = TASKS[name]
     except KeyError:
         raise ConfigError(f"unknown task {name!r}; use one of {', '.join(TASKS)}") from None
-    return cls(variation=variation, seed=seed)
+    return cls(variation=variation, seed=seed, **options)
 
 
-__all__ = ["TASKS", "VARIATIONS", "SimTask", "WipeTask", "make_task"]
+__all__ = ["TASKS", "VARIATIONS", "LiftTask", "PeelTask", "SimTask", "WipeTask", "make_task"]

@@ -269,3 +269,32 @@ def contact_normal_force(robot: SimRobot, geoms_a: set[int], geoms_b: set[int]) 
 def body_geoms(robot: SimRobot, body: str) -> set[int]:
     bid = robot.model.body(body).id
     return {g for g in range(robot.model.ngeom) if robot.model.geom_bodyid[g] == bid}
+
+
+def clip_xml(tool: str) -> str:
+    """A weld holding a tool in its stand until the gripper has it (see :class:`ToolClip`)."""
+    return f'<weld name="{tool}_clip" body1="world" body2="{tool}" solref="0.005 1"/>'
+
+
+class ToolClip:
+    """Releases a tool's stand weld once both fingers squeeze it with >= ``release_force_n``."""
+
+    def __init__(self, robot: SimRobot, tool: str, arm: str, *, release_force_n: float = 10.0) -> None:
+        self._robot = robot
+        self._eq = robot.model.equality(f"{tool}_clip").id
+        self._body = robot.model.body(tool).id
+        self._arm = arm
+        self._release_force_n = release_force_n
+        robot.data.eq_active[self._eq] = 1
+
+    @property
+    def released(self) -> bool:
+        return not bool(self._robot.data.eq_active[self._eq])
+
+    def update(self) -> None:
+        if self.released:
+            return
+        h = self._robot.arm_handles(self._arm)
+        force = abs(float(self._robot.data.actuator_force[h.grip_act]))
+        if self._body in h.payload and force >= self._release_force_n:
+            self._robot.data.eq_active[self._eq] = 0

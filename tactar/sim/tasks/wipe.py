@@ -3,8 +3,8 @@
 The vase is a horizontal cylinder (axis along its body x, away from the robot) held by a
 mocap "hand". The stroke is a zig-zag of marks over the top arc (-40 .. 40 degrees about
 the axis); wiping it needs the eraser to stay normal to the curved surface. A mark is erased when
-an eraser-vase contact point passes within ``ERASE_RADIUS_M`` of it while the total
-eraser-vase normal force is inside ``FORCE_BAND_N``. Score as in the paper: residue at
+the pressed eraser face passes over it while the total eraser-vase normal force is
+inside ``FORCE_BAND_N``. Score as in the paper: residue at
 the demonstration level (<= 5 % of the marks) -> 1, minor residue (< 1/3) -> 0.5, else 0.
 """
 
@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from tactar.geometry import Transform
 from tactar.sim._robot import SimRobot
 from tactar.sim._scene import SceneSpec
 from tactar.sim.tasks._base import (
@@ -39,12 +40,12 @@ VASE_POS = np.array([0.52, 0.0, 0.17])
 VASE_RADIUS_M = 0.07
 N_MARKS = 30
 MARK_ARC_RAD = math.radians(40.0)
-ERASE_RADIUS_M = 0.012
+ERASER_HALF_M = (0.02, 0.014)  # eraser face half extents (tool x, y)
+ERASE_DEPTH_M = 0.004  # a mark counts as under the face within this distance of its plane
 FORCE_BAND_N = (2.0, 20.0)
 TARGET_FORCE_N = 6.0
 GRASP_FORCE_N = 25.0
-import os
-KI = float(os.environ.get("KI", "0.0006"))
+FORCE_GAIN_M_PER_NS = 0.002  # standoff rate per N of force error
 
 
 def mark_positions() -> np.ndarray:
@@ -95,6 +96,7 @@ class WipeTask(SimTask):
         self._eraser = body_geoms(robot, "eraser")
         self._vase = body_geoms(robot, "vase")
         self._site0 = robot.model.site("mark0").id
+        self._eraser_body = robot.model.body("eraser").id
         self.erased[:] = False
         robot.model.site_rgba[self._site0 : self._site0 + N_MARKS, 3] = 1.0
 
@@ -122,10 +124,16 @@ class WipeTask(SimTask):
         if force > 0.5 and self.first_contact_s is None:
             self.first_contact_s = t
         if points and FORCE_BAND_N[0] <= force <= FORCE_BAND_N[1]:
-            T_inv = self.holder.T_world_object.inverse()
-            local = T_inv.apply(np.array(points))
-            dist = np.linalg.norm(self.marks[:, None, :] - local[None, :, :], axis=2).min(axis=1)
-            newly = (dist < ERASE_RADIUS_M) & ~self.erased
+            # marks under the pressed eraser face (tool frame: face at z = TOOL_LENGTH_M)
+            d = robot.data
+            T_tool = Transform(position=d.xpos[self._eraser_body], quat_wxyz=d.xquat[self._eraser_body])
+            local = T_tool.inverse().apply(self.holder.T_world_object.apply(self.marks))
+            under = (
+                (np.abs(local[:, 0]) <= ERASER_HALF_M[0])
+                & (np.abs(local[:, 1]) <= ERASER_HALF_M[1])
+                & (np.abs(local[:, 2] - TOOL_LENGTH_M) <= ERASE_DEPTH_M)
+            )
+            newly = under & ~self.erased
             for i in np.flatnonzero(newly):
                 robot.model.site_rgba[self._site0 + i, 3] = 0.0
             self.erased |= newly
@@ -181,7 +189,7 @@ class WipeTask(SimTask):
         phi = phi0
         direction = -1.0
         passes = 0
-        omega = float(os.environ.get("OMEGA", "0.05")) / VASE_RADIUS_M  # 5 cm/s along the surface
+        omega = 0.05 / VASE_RADIUS_M  # 5 cm/s along the surface
         force_f = 0.0
         in_contact = False
         while passes < 3:
@@ -191,7 +199,7 @@ class WipeTask(SimTask):
                 standoff -= 0.02 * cmd.dt  # approach at 2 cm/s until the eraser touches
                 in_contact = force_f > FORCE_BAND_N[0]
             else:
-                rate = float(np.clip(KI * (force_f - TARGET_FORCE_N), -0.02, 0.05))
+                rate = float(np.clip(FORCE_GAIN_M_PER_NS * (force_f - TARGET_FORCE_N), -0.02, 0.05))
                 standoff += rate * cmd.dt
                 phi += direction * omega * cmd.dt
                 if force_f < 0.3:
@@ -200,7 +208,6 @@ class WipeTask(SimTask):
                     direction = -direction
                     passes += 1
             standoff = float(np.clip(standoff, -0.015, 0.05))
-            if os.environ.get("DBG"): print(f"{robot.time_s:.2f} F={force:.1f} Ff={force_f:.1f} so={standoff*1000:.1f} gap={self._tool_gap_m(robot)*1000:.1f} phi={math.degrees(phi):.0f} c={in_contact}")
             cmd.send("main", self.surface_pose(phi, standoff))
             yield
         yield from cmd.move_to({"main": self.surface_pose(phi, 0.05)}, speed_m_s=0.1)

@@ -1,0 +1,62 @@
+"""``tactar serve``: the teleoperation server. Parses options and delegates."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+
+if TYPE_CHECKING:
+    from tactar.server._tls import CertificatePaths
+
+
+def serve_command(
+    host: Annotated[
+        str | None, typer.Option(help="interface to listen on (default 0.0.0.0)")
+    ] = None,
+    port: Annotated[int | None, typer.Option(help="TCP port (default 8443)")] = None,
+    token: Annotated[
+        str | None, typer.Option(help="session token (default: random, stored in the config dir)")
+    ] = None,
+    no_tls: Annotated[
+        bool, typer.Option("--no-tls", help="plain HTTP, for localhost with adb reverse")
+    ] = False,
+    sim: Annotated[
+        bool | None,
+        typer.Option(
+            "--sim/--no-sim",
+            help="simulated arm and sensors (default: sim unless sensors are configured)",
+        ),
+    ] = None,
+    bimanual: Annotated[bool, typer.Option(help="two simulated arms (left/right)")] = False,
+    task: Annotated[str | None, typer.Option(help="simulated task (wipe, peel, lift)")] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", help="TOML file of serve settings")
+    ] = None,
+    no_qr: Annotated[bool, typer.Option("--no-qr", help="do not draw the QR code")] = False,
+) -> None:
+    """Start the teleoperation server and print the URL to open on the Quest 3."""
+    from tactar.server import load_settings, serve
+    from tactar.server._banner import banner
+
+    settings = load_settings(
+        config,
+        host=host,
+        port=port,
+        token=token,
+        tls=False if no_tls else None,
+        sim=sim,
+        bimanual=bimanual or None,
+        task=task,
+    )
+    robot = "simulated arm" if settings.use_sim else "configured sensors"
+
+    def on_ready(session_token: str, cert: CertificatePaths | None) -> None:
+        typer.echo(banner(settings, session_token, cert, robot=robot, qr=not no_qr))
+
+    serve(settings, on_ready=on_ready)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("serve")(serve_command)

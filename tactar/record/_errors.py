@@ -1,0 +1,11 @@
+"""Errors of the recording subsystem."""
+
+from tactar.errors import InputError, TactarError
+
+
+class RecordingError(TactarError):
+    """The recorder could not write an episode (disk full, unwritable folder, ...)."""
+
+
+class BadRecordingError(InputError):
+    """An MCAP file is not a readable tactar episode (truncated, corrupt, wrong content)."""

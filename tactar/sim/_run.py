@@ -1,0 +1,157 @@
+"""Run one task episode headless: the function behind ``tactar sim run``."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tactar.errors import ConfigError
+from tactar.sim._camera import SimCamera
+from tactar.sim._robot import SimRobot
+from tactar.sim._tactile import SimTactileSensor
+from tactar.sim.tasks import VARIATIONS, make_task
+from tactar.sim.tasks._base import EXPERT_HZ, SimTask
+
+
+@dataclass(frozen=True)
+class SimRunConfig:
+    """One headless episode.
+
+    Attributes:
+        task: "wipe", "peel" or "lift".
+        variation: "none", "before-contact" or "after-contact".
+        scripted: drive the arms with the task's scripted expert (else they hold still).
+        seconds: simulated duration; None = the task's default.
+        seed: seeds the object pose, perturbations and sensor noise.
+        tactile: simulate the gel pads (ground-truth marker field at the sensor rate).
+        tactile_images: also render the pads' marker images.
+        cameras: render the wrist cameras (and the external camera of the bimanual scene).
+        camera_fps: simulated camera frame rate.
+        camera_size: (width, height) of camera images in px.
+        cup: lift only: "soft" or "hard" paper cup.
+    """
+
+    task: str = "wipe"
+    variation: str = "none"
+    scripted: bool = False
+    seconds: float | None = None
+    seed: int = 0
+    tactile: bool = True
+    tactile_images: bool = True
+    cameras: bool = True
+    camera_fps: float = 10.0
+    camera_size: tuple[int, int] = (160, 120)
+    cup: str = "soft"
+
+
+@dataclass
+class SimRunResult:
+    """Summary of an episode (``to_dict()`` is the ``--json`` line)."""
+
+    task: str
+    variation: str
+    seed: int
+    scripted: bool
+    sim_seconds: float
+    wall_seconds: float
+    real_time_factor: float
+    score: float
+    max_contact_force_n: float
+    max_tool_contact_force_n: float
+    tactile_frames: dict[str, int] = field(default_factory=dict)
+    camera_frames: dict[str, int] = field(default_factory=dict)
+    first_contact_s: float | None = None
+    perturbed_at_s: float | None = None
+    unstable_steps: int = 0
+    task_info: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def run_sim(config: SimRunConfig) -> SimRunResult:
+    """Build the task's scene, run it for ``config.seconds`` and score it."""
+    if config.variation not in VARIATIONS:
+        raise ConfigError(f"unknown variation {config.variation!r}; use one of {', '.join(VARIATIONS)}")
+    if config.seconds is not None and not (np.isfinite(config.seconds) and config.seconds > 0):
+        raise ConfigError(f"--seconds must be a positive number, got {config.seconds}")
+    options = {"cup": config.cup} if config.task == "lift" else {}
+    task = make_task(config.task, variation=config.variation, seed=config.seed, **options)
+    robot = SimRobot(task.scene(), seed=config.seed)
+    task.attach(robot)
+    robot.connect()
+    sensors: list[SimTactileSensor] = []
+    cameras: list[SimCamera] = []
+    try:
+        if config.tactile:
+            for arm in robot.arm_names:
+                for k, side in enumerate("ab"):
+                    s = SimTactileSensor(
+                        robot, arm, side, render_images=config.tactile_images,
+                        seed=config.seed * 16 + k,
+                    )
+                    s.attach()
+                    sensors.append(s)
+        if config.cameras:
+            w, h = config.camera_size
+            names = [f"{a}/wrist" for a in robot.arm_names]
+            if robot.scene.external_camera:
+                names.append("external")
+            for name in names:
+                cam = SimCamera(robot, name, width=w, height=h, fps=config.camera_fps)
+                cam.open()
+                cameras.append(cam)
+        return _run_loop(config, task, robot, sensors, cameras)
+    finally:
+        for cam in cameras:
+            cam.close()
+        for s in sensors:
+            s.detach()
+        robot.close()
+
+
+def _run_loop(
+    config: SimRunConfig,
+    task: SimTask,
+    robot: SimRobot,
+    sensors: list[SimTactileSensor],
+    cameras: list[SimCamera],
+) -> SimRunResult:
+    seconds = config.seconds if config.seconds is not None else task.default_seconds
+    n_ticks = max(1, round(seconds / robot.control_dt_s))
+    every = max(1, round(1.0 / (EXPERT_HZ * robot.control_dt_s)))
+    expert = task.expert(robot) if config.scripted else None
+    max_force = 0.0
+    t0 = time.perf_counter()
+    for k in range(n_ticks):
+        if expert is not None and k % every == 0:
+            try:
+                next(expert)
+            except StopIteration:
+                expert = None
+        robot.step()
+        for arm in robot.arm_names:
+            f = float(np.linalg.norm(robot.arm_handles(arm).wrench[:3]))
+            max_force = max(max_force, f)
+    wall = time.perf_counter() - t0
+    return SimRunResult(
+        task=task.name,
+        variation=config.variation,
+        seed=config.seed,
+        scripted=config.scripted,
+        sim_seconds=round(robot.time_s, 4),
+        wall_seconds=round(wall, 4),
+        real_time_factor=round(robot.time_s / max(wall, 1e-9), 3),
+        score=float(task.score()),
+        max_contact_force_n=round(max_force, 3),
+        max_tool_contact_force_n=round(task.max_contact_force_n, 3),
+        tactile_frames={s.name: s.frame_count for s in sensors},
+        camera_frames={c.name: c.frame_count for c in cameras},
+        first_contact_s=task.first_contact_s,
+        perturbed_at_s=task.perturbed_at_s,
+        unstable_steps=robot.unstable_steps,
+        task_info=task.info(),
+    )

@@ -1,0 +1,341 @@
+"""Simulated optical tactile fingertips: MuJoCo pad contacts -> gel-frame contact patches ->
+marker displacement field (:class:`tactar.tactile.synth.MarkerFieldModel`) -> marker image
+(:class:`tactar.tactile.synth.TactileImageRenderer`), at the sensor's frame rate.
+
+Gel frame: each pad has a site ``<arm>/gel_<a|b>`` on its surface whose axes are the gel
+frame of ``docs/conventions.md`` (x = image right = TCP x, y = image down, z out of the gel
+towards the other finger); it moves with its finger, so it equals the profile's
+``[mount]`` only at the profile's nominal opening.
+
+Contact model (all per pad, from every MuJoCo contact between the pad geom and anything):
+
+* the contact region is the gel-frame bounding box of the contact points (+1 mm), covered
+  by a grid of patches 3 mm apart (one patch for a point contact);
+* indentation depth = total normal force / ``normal_n_per_mm`` (clipped to 1.5 mm);
+* shear = total tangential force on the gel / ``shear_n_per_mm`` (MuJoCo's friction cone
+  already clips it: sticking contacts shear the gel elastically, sliding ones saturate at
+  mu * F_n, i.e. stick/slip), clipped to 2 mm;
+* twist = torque about gel z at the centre of pressure / ``twist_nm_per_rad``;
+* per-patch depth, shear and twist are divided by the patches' kernel overlap at the centre
+  of pressure, so a large flat contact shears the gel by the same amount as a small one.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from tactar.camera import Frame, FrameSource
+from tactar.sim._robot import SimRobot
+from tactar.tactile._profile import SensorProfile, load_profile
+from tactar.tactile.synth import Contact, MarkerFieldModel, TactileImageRenderer, reference_grid
+
+PATCH_PITCH_MM = 3.0
+MAX_DEPTH_MM = 1.5
+MAX_SHEAR_MM = 2.0
+
+
+@dataclass(frozen=True)
+class GelStiffness:
+    """How hard a gel is (tuned so a 20-25 N grasp indents ~1 mm, like the real sensors)."""
+
+    normal_n_per_mm: float = 20.0
+    shear_n_per_mm: float = 10.0
+    twist_nm_per_rad: float = 0.05
+
+
+GEL_STIFFNESS = {
+    "gelsight-mini": GelStiffness(20.0, 10.0, 0.05),  # harder gel
+    "mctac-5x5": GelStiffness(12.0, 6.0, 0.03),  # softer gel
+}
+
+
+@dataclass(frozen=True)
+class _Patches:
+    """Contact patches as arrays (the field model's fast path): K patches."""
+
+    center_mm: NDArray[np.float64]  # (K, 2)
+    depth_mm: NDArray[np.float64]  # (K,)
+    shear_mm: NDArray[np.float64]  # (K, 2)
+    twist_rad: NDArray[np.float64]  # (K,)
+
+    def as_kwargs(self) -> dict[str, NDArray[np.float64]]:
+        return {
+            "center_mm": self.center_mm,
+            "depth_mm": self.depth_mm,
+            "shear_mm": self.shear_mm,
+            "twist_rad": self.twist_rad,
+        }
+
+
+def _to_contacts(p: _Patches | None) -> list[Contact]:
+    if p is None:
+        return []
+    return [
+        Contact(tuple(p.center_mm[i]), float(p.depth_mm[i]), tuple(p.shear_mm[i]), float(p.twist_rad[i]))
+        for i in range(p.depth_mm.shape[0])
+    ]
+
+
+def _patch_grid(p: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Patch centres covering the bounding box of contact points ``p`` (M, 2) mm (+1 mm)."""
+    lo, hi = p.min(axis=0) - 1.0, p.max(axis=0) + 1.0
+    if np.all(hi - lo < PATCH_PITCH_MM * 1.5):
+        return ((lo + hi) / 2)[None, :]
+    xs = np.arange(lo[0], hi[0] + 1e-9, PATCH_PITCH_MM)
+    ys = np.arange(lo[1], hi[1] + 1e-9, PATCH_PITCH_MM)
+    xx, yy = np.meshgrid(xs + (hi[0] - xs[-1]) / 2, ys + (hi[1] - ys[-1]) / 2)
+    return np.stack([xx.ravel(), yy.ravel()], axis=1)
+
+
+@dataclass(frozen=True)
+class TactileSample:
+    """One simulated tactile frame.
+
+    Attributes:
+        time_ns: simulated capture time.
+        index: frame number from 0.
+        reference_px: (N, 2) unloaded marker centres, pixel (x, y).
+        positions_px: (N, 2) ground-truth marker centres, pixel (x, y).
+        patches: the gel-frame contact patches that produced them (see :attr:`contacts`).
+        image: (H, W, 3) uint8 BGR marker image, or None when images are disabled.
+        normal_force_n: total normal force on the pad.
+    """
+
+    time_ns: int
+    index: int
+    reference_px: NDArray[np.float64]
+    positions_px: NDArray[np.float64]
+    patches: _Patches | None
+    image: NDArray[np.uint8] | None
+    normal_force_n: float
+
+    @property
+    def contacts(self) -> list[Contact]:
+        """The contact patches as :class:`tactar.tactile.synth.Contact` (gel frame, mm)."""
+        return _to_contacts(self.patches)
+
+    @property
+    def flow_px(self) -> NDArray[np.float64]:
+        return self.positions_px - self.reference_px
+
+
+class SimTactileSensor:
+    """One simulated gel pad (finger ``side`` "a" or "b" of ``arm``).
+
+    Args:
+        robot: the simulated robot.
+        arm: arm name.
+        side: "a" (the -y finger, GelSight Mini by default) or "b" (+y, MCTac).
+        profile: sensor profile or name; default from the finger.
+        render_images: also render marker images (off: only the ground-truth field).
+        degraded: blur, noise and uneven lighting like a real sensor image.
+        stretch_dots: let printed dots grow with the local gel dilation (costs ~1 ms/frame).
+        seed: seed of the image noise.
+    """
+
+    def __init__(
+        self,
+        robot: SimRobot,
+        arm: str,
+        side: str,
+        *,
+        profile: SensorProfile | str | None = None,
+        render_images: bool = True,
+        degraded: bool = True,
+        stretch_dots: bool = False,
+        seed: int = 0,
+    ) -> None:
+        from tactar.sim._panda import PAD_PROFILES
+
+        if side not in ("a", "b"):
+            raise ValueError(f"side must be 'a' or 'b', got {side!r}")
+        self.robot = robot
+        self.arm = arm
+        self.side = side
+        self.profile = load_profile(profile or PAD_PROFILES[0 if side == "a" else 1])
+        self.name = f"{arm}/{self.profile.name}"
+        self.stiffness = GEL_STIFFNESS.get(self.profile.name, GelStiffness())
+        self.model = MarkerFieldModel(self.profile)
+        opts = {"blur_sigma_px": 1.0, "noise_sigma": 7.0 / 255.0, "uneven_lighting": 0.3}
+        self.renderer = (
+            TactileImageRenderer(self.profile, seed=seed, **(opts if degraded else {}))
+            if render_images
+            else None
+        )
+        self.reference_px = reference_grid(self.profile)
+        self.stretch_dots = stretch_dots
+        self._site = robot.model.site(f"{arm}/gel_{side}").id
+        self._geom = robot.model.geom(f"{arm}/pad_{side}").id
+        self._period_ns = round(1e9 / self.profile.fps)
+        self._next_ns = robot.time_ns
+        self._count = 0
+        self._f6 = np.zeros(6)
+        self.latest: TactileSample | None = None
+        self._cond = threading.Condition()
+        self._attached = False
+
+    @property
+    def frame_count(self) -> int:
+        return self._count
+
+    def attach(self) -> None:
+        """Produce frames at the profile's rate while the simulation advances."""
+        if not self._attached:
+            self._attached = True
+            self._next_ns = self.robot.time_ns
+            self.robot.add_tick_callback(self._on_tick)
+
+    def detach(self) -> None:
+        if self._attached:
+            self._attached = False
+            self.robot.remove_tick_callback(self._on_tick)
+
+    def _on_tick(self, robot: SimRobot) -> None:
+        now = robot.time_ns
+        if now < self._next_ns:
+            return
+        self._next_ns += self._period_ns
+        if self._next_ns <= now:
+            self._next_ns = now + self._period_ns
+        sample = self.sample()
+        with self._cond:
+            self.latest = sample
+            self._cond.notify_all()
+
+    # ------------------------------------------------------------------ model
+    def gel_contacts(self) -> tuple[list[Contact], float]:
+        """Current contact patches on this pad (gel frame, mm) and the total normal force."""
+        patches, force = self._patches()
+        return _to_contacts(patches), force
+
+    def _patches(self) -> tuple[_Patches | None, float]:
+        m, d = self.robot.model, self.robot.data
+        R = d.site_xmat[self._site].reshape(3, 3)
+        origin = d.site_xpos[self._site]
+        pts, fn, ft, tn = [], [], [], []
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.geom1 != self._geom and c.geom2 != self._geom:
+                continue
+            mujoco.mj_contactForce(m, d, i, self._f6)
+            frame = c.frame.reshape(3, 3)
+            sign = 1.0 if c.geom2 == self._geom else -1.0  # force on the pad
+            f_gel = R.T @ (sign * (frame.T @ self._f6[:3]))
+            tau_gel = R.T @ (sign * (frame.T @ self._f6[3:]))
+            pts.append(R.T @ (c.pos - origin))
+            fn.append(max(0.0, -f_gel[2]))  # pressing into the gel is along -z_gel
+            ft.append(f_gel[:2])
+            tn.append(float(tau_gel[2]))
+        if not pts:
+            return None, 0.0
+        p = np.array(pts)[:, :2] * 1e3  # mm
+        fn_a = np.array(fn)
+        total_n = float(fn_a.sum())
+        if total_n < 1e-3:
+            return None, total_n
+        cop = (p * fn_a[:, None]).sum(axis=0) / total_n
+        ft_a = np.array(ft)
+        r = p - cop
+        torque = float(np.sum(r[:, 0] * ft_a[:, 1] - r[:, 1] * ft_a[:, 0]) * 1e-3 + np.sum(tn))
+        k = self.stiffness
+        depth = min(MAX_DEPTH_MM, total_n / k.normal_n_per_mm)
+        shear = ft_a.sum(axis=0) / k.shear_n_per_mm
+        norm = float(np.linalg.norm(shear))
+        if norm > MAX_SHEAR_MM:
+            shear *= MAX_SHEAR_MM / norm
+        twist = torque / k.twist_nm_per_rad
+        return self._normalised(_patch_grid(p), cop, depth, shear, twist), total_n
+
+    def _normalised(
+        self,
+        centres: NDArray[np.float64],
+        cop: NDArray[np.float64],
+        depth: float,
+        shear: NDArray[np.float64],
+        twist: float,
+    ) -> _Patches:
+        r2 = np.sum((centres - cop) ** 2, axis=1)
+        m = self.model
+        n_s = max(1.0, float(np.exp(-0.5 * r2 / m.sigma_shear_mm**2).sum()))
+        n_t = max(1.0, float(np.exp(-0.5 * r2 / m.sigma_twist_mm**2).sum()))
+        n_d = max(1.0, float(np.exp(-0.5 * r2 / m.sigma_dilate_mm**2).sum()))
+        k = centres.shape[0]
+        return _Patches(
+            center_mm=centres,
+            depth_mm=np.full(k, depth / n_d),
+            shear_mm=np.tile(shear / n_s, (k, 1)),
+            twist_rad=np.full(k, twist / n_t),
+        )
+
+    def sample(self) -> TactileSample:
+        """Compute (and render) a frame from the current contacts, now."""
+        patches, force = self._patches()
+        ref = self.reference_px
+        image = None
+        if patches is None:
+            positions = ref.copy()
+            scale = None
+        else:
+            kw = patches.as_kwargs()
+            positions = ref + self.model.displacement_px_arrays(ref, **kw)
+            stretch = self.renderer is not None and self.stretch_dots
+            scale = self.model.radius_scale_arrays(ref, **kw) if stretch else None
+        if self.renderer is not None:
+            image = self.renderer.render(positions, radius_scale=scale)
+        s = TactileSample(
+            time_ns=self.robot.time_ns,
+            index=self._count,
+            reference_px=ref,
+            positions_px=positions,
+            patches=patches,
+            image=image,
+            normal_force_n=force,
+        )
+        self._count += 1
+        return s
+
+    def source(self, *, timeout_s: float = 1.0) -> SimTactileSource:
+        """These frames as a :class:`tactar.camera.FrameSource` (images for the tracker)."""
+        return SimTactileSource(self, timeout_s=timeout_s)
+
+
+class SimTactileSource(FrameSource):
+    """The marker images of a :class:`SimTactileSensor`, for the real tactile pipeline."""
+
+    def __init__(self, sensor: SimTactileSensor, *, timeout_s: float = 1.0) -> None:
+        if sensor.renderer is None:
+            raise ValueError("this sensor renders no images; create it with render_images=True")
+        self.sensor = sensor
+        self.name = sensor.name
+        self._timeout_s = timeout_s
+        self._returned = -1
+
+    def open(self) -> None:
+        self.sensor.attach()
+
+    def close(self) -> None:
+        self.sensor.detach()
+
+    def read(self) -> Frame | None:
+        s = self.sensor
+        with s._cond:
+            fresh = s.latest is not None and s.latest.index != self._returned
+            if not fresh:
+                if s.robot.running:
+                    s._cond.wait_for(
+                        lambda: s.latest is not None and s.latest.index != self._returned,
+                        timeout=self._timeout_s,
+                    )
+                else:
+                    with s.robot.lock:
+                        s.latest = s.sample()
+            sample = s.latest
+        if sample is None or sample.image is None:
+            return None
+        self._returned = sample.index
+        return Frame(image=sample.image, time_ns=sample.time_ns, index=sample.index)

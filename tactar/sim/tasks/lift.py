@@ -1,0 +1,236 @@
+"""Bimanual lifting: two arms clamp a force-limited paper cup between handles and lift it.
+
+Each arm grasps a flat handle; the handles clamp the cup from both sides (world +-y) and
+lift it along a quarter-circle curve (up ``LIFT_HEIGHT_M``, forward ``LIFT_FORWARD_M``).
+The cup is squeezed when the clamp force (low-pass filtered over 20 ms) exceeds its
+``squeeze_n`` (soft cup 4 N, hard cup 8 N). Score as in the paper: lifted along the curve
+without squeezing -> 1, squeezed -> 0.5, not lifted or dropped -> 0.
+
+Variations: "before-contact" pushes the cup 1.5-2.5 cm sideways on the table right
+before the handles touch it (a hand nudging it); "after-contact" tugs the clamped cup
+(a 0.5-0.8 N pull for 0.4 s at a random time during the lift).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+
+from tactar.errors import ConfigError
+from tactar.sim._robot import SimRobot
+from tactar.sim._scene import BIMANUAL, SceneSpec
+from tactar.sim.tasks._base import (
+    Commander,
+    SimTask,
+    ToolClip,
+    body_geoms,
+    clip_xml,
+    contact_normal_force,
+    free_tool_xml,
+    pose,
+    random_offset,
+)
+
+CUP_POS = np.array([0.5, 0.0, 0.045])
+CUP_RADIUS_M = 0.035
+CUP_HALF_HEIGHT_M = 0.045
+CUP_MASS_KG = 0.03
+HANDLE_HALF_THICKNESS_M = 0.008
+HANDLE_Y_M = 0.15
+TCP_Z_M = 0.125  # grasp height of the handles (their lower ends 1.5 cm above the table)
+SQUEEZE_N = {"soft": 4.0, "hard": 8.0}
+LIFT_HEIGHT_M = 0.12
+LIFT_FORWARD_M = 0.06
+GRASP_FORCE_N = 20.0
+FORCE_GAIN_M_PER_NS = 0.002
+SIDES = {"left": 1.0, "right": -1.0}  # world y of each arm's side
+
+
+class LiftTask(SimTask):
+    name: ClassVar[str] = "lift"
+    arms = BIMANUAL
+    default_seconds: ClassVar[float] = 12.0
+
+    def __init__(
+        self, *, variation: str = "none", seed: int = 0, cup: Literal["soft", "hard"] = "soft"
+    ) -> None:
+        super().__init__(variation=variation, seed=seed)
+        if cup not in SQUEEZE_N:
+            raise ConfigError(f"unknown cup {cup!r}; use soft or hard")
+        self.cup = cup
+        self.squeeze_n = SQUEEZE_N[cup]
+        self.cup_start = CUP_POS + np.array([*self.rng.uniform(-0.01, 0.01, 2), 0.0])
+        self.max_clamp_n = 0.0
+        self._clamp_f = 0.0
+        self.lifted = False
+        self.dropped = False
+
+    def scene(self) -> SceneSpec:
+        handle = (
+            f'<geom class="object" type="box" size="0.02 {HANDLE_HALF_THICKNESS_M} 0.065" '
+            'pos="0 0 0.045" rgba="0.35 0.35 0.7 1" friction="1 0.02 0.002"/>'
+        )
+        cup = (
+            f'<body name="cup" pos="{CUP_POS[0]} {CUP_POS[1]} {CUP_POS[2]}">'
+            '<freejoint name="cup"/>'
+            f'<geom name="cup" class="object" type="cylinder" size="{CUP_RADIUS_M} '
+            f'{CUP_HALF_HEIGHT_M}" mass="{CUP_MASS_KG}" rgba="0.95 0.95 0.9 1" solref="0.02 1" '
+            'friction="0.9 0.02 0.002"/>'
+            "</body>"
+        )
+        world = "".join(
+            free_tool_xml(f"handle_{arm}", np.array([CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M]), handle,
+                          mass_kg=0.05)
+            for arm, s in SIDES.items()
+        )
+        equality = "".join(clip_xml(f"handle_{arm}") for arm in SIDES)
+        return SceneSpec(arms=BIMANUAL, worldbody=world + cup, equality=equality,
+                         external_camera=True)
+
+    def reset(self, robot: SimRobot) -> None:
+        robot.reset(
+            tcp={arm: pose((CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M)) for arm, s in SIDES.items()}
+        )
+        d, m = robot.data, robot.model
+        adr = m.jnt_qposadr[m.joint("cup").id]
+        d.qpos[adr : adr + 3] = self.cup_start
+        self._cup_body = m.body("cup").id
+        self.clips = [ToolClip(robot, f"handle_{arm}", arm) for arm in SIDES]
+        self._cup = body_geoms(robot, "cup")
+        self._handles = {arm: body_geoms(robot, f"handle_{arm}") for arm in SIDES}
+        self._push: tuple[float, float, np.ndarray] | None = None
+
+    @property
+    def cup_pos(self) -> np.ndarray:
+        assert self.robot is not None
+        return self.robot.data.xpos[self._cup_body].copy()
+
+    def clamp_forces(self, robot: SimRobot) -> dict[str, float]:
+        return {arm: contact_normal_force(robot, g, self._cup)[0] for arm, g in self._handles.items()}
+
+    def on_tick(self, robot: SimRobot) -> None:
+        t = robot.time_s
+        for clip in self.clips:
+            clip.update()
+        forces = self.clamp_forces(robot)
+        f = max(forces.values())
+        self.max_contact_force_n = max(self.max_contact_force_n, f)
+        alpha = min(1.0, robot.control_dt_s / 0.02)
+        self._clamp_f += alpha * (f - self._clamp_f)
+        self.max_clamp_n = max(self.max_clamp_n, self._clamp_f)
+        if min(forces.values()) > 0.2 and self.first_contact_s is None:
+            self.first_contact_s = t
+        z = self.cup_pos[2]
+        if z > self.cup_start[2] + 0.03:
+            self.lifted = True
+        if self.lifted and z < self.cup_start[2] + 0.01:
+            self.dropped = True
+        self._perturb(robot, t)
+
+    def _perturb(self, robot: SimRobot, t: float) -> None:
+        d = robot.data
+        d.xfrc_applied[self._cup_body, :3] = 0.0
+        if self.variation == "none":
+            return
+        if self._push is None and self.perturbed_at_s is None:
+            if self.variation == "before-contact" and self.first_contact_s is None:
+                gaps = [
+                    abs(robot.get_state(a).T_world_tcp.position[1] - self.cup_pos[1])
+                    - CUP_RADIUS_M - HANDLE_HALF_THICKNESS_M
+                    for a in SIDES
+                ]
+                if min(gaps) < 0.02:
+                    # a sideways nudge along x (the handles close along y)
+                    push = random_offset(self.rng, min_m=1.0, max_m=1.0, axes=np.eye(3)[:1])
+                    self._push = (t, 0.15, push * self.rng.uniform(0.25, 0.4))
+            elif self.variation == "after-contact" and self.lifted:
+                if not hasattr(self, "_after_delay"):
+                    self._after_delay = t + float(self.rng.uniform(0.2, 1.2))
+                if t >= self._after_delay:
+                    tug = random_offset(self.rng, min_m=0.5, max_m=0.8, axes=np.eye(3))
+                    tug[2] = -abs(tug[2])
+                    self._push = (t, 0.4, tug)
+            if self._push is not None:
+                self.perturbed_at_s = t
+        if self._push is not None:
+            t0, dur, force = self._push
+            if t < t0 + dur:
+                d.xfrc_applied[self._cup_body, :3] = force
+
+    def score(self) -> float:
+        held = self.robot is not None and min(self.clamp_forces(self.robot).values()) > 0.05
+        if not self.lifted or self.dropped or not held:
+            return 0.0
+        if self.cup_pos[2] < self.cup_start[2] + 0.8 * LIFT_HEIGHT_M:
+            return 0.0
+        return 0.5 if self.max_clamp_n > self.squeeze_n else 1.0
+
+    def info(self) -> dict[str, Any]:
+        return {
+            "cup": self.cup,
+            "lifted": self.lifted,
+            "dropped": self.dropped,
+            "max_clamp_force_n": round(self.max_clamp_n, 3),
+            "squeeze_limit_n": self.squeeze_n,
+            "cup_height_m": round(float(self.cup_pos[2] - self.cup_start[2]), 4),
+        }
+
+    # ------------------------------------------------------------ expert
+    def expert(self, robot: SimRobot) -> Iterator[None]:
+        cmd = Commander(robot)
+        yield from cmd.grasp(tuple(SIDES), force_n=GRASP_FORCE_N)
+        up = {a: pose((CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M + 0.02)) for a, s in SIDES.items()}
+        yield from cmd.move_to(up, speed_m_s=0.1)
+        cup = self.cup_pos
+        near = {
+            a: pose((cup[0], cup[1] + s * (CUP_RADIUS_M + HANDLE_HALF_THICKNESS_M + 0.035), TCP_Z_M + 0.02))
+            for a, s in SIDES.items()
+        }
+        yield from cmd.move_to(near, speed_m_s=0.1)
+        yield from self._clamp_and_lift(cmd, robot)
+
+    def _clamp_and_lift(self, cmd: Commander, robot: SimRobot) -> Iterator[None]:
+        target_n = 0.4 * self.squeeze_n
+        cup0 = self.cup_pos  # where the expert sees the cup before closing in
+        gap = {a: 0.035 for a in SIDES}  # handle face -> cup surface, per arm
+        contact = {a: False for a in SIDES}
+        force_f = {a: 0.0 for a in SIDES}
+        s = 0.0  # lift progress 0..1
+        hold_steps = 0
+        settle = 0
+        while hold_steps < round(1.0 / cmd.dt):
+            forces = {}
+            for a, side in SIDES.items():
+                st = robot.get_state(a)
+                f_world = st.T_world_tcp.rotation @ st.wrench_tcp[:3]
+                forces[a] = side * f_world[1]  # pushed back outwards by the cup
+                force_f[a] += 0.5 * (forces[a] - force_f[a])
+            if not all(contact.values()):
+                cup0 = self.cup_pos if s == 0.0 else cup0  # re-aim while the cup can move
+                for a in SIDES:
+                    if not contact[a]:
+                        gap[a] -= 0.02 * cmd.dt
+                        contact[a] = force_f[a] > 0.3
+            else:
+                for a in SIDES:
+                    rate = FORCE_GAIN_M_PER_NS * (force_f[a] - target_n)
+                    gap[a] += float(np.clip(rate, -0.01, 0.01)) * cmd.dt
+                settle += 1
+                if settle > round(0.5 / cmd.dt):
+                    if s < 1.0:
+                        s = min(1.0, s + cmd.dt / 3.0)
+                    else:
+                        hold_steps += 1
+            lift = np.array(
+                [LIFT_FORWARD_M * (1 - math.cos(math.pi / 2 * s)), 0.0,
+                 LIFT_HEIGHT_M * math.sin(math.pi / 2 * s)]
+            )
+            for a, side in SIDES.items():
+                g = float(np.clip(gap[a], -0.02, 0.05))
+                y = cup0[1] + side * (CUP_RADIUS_M + HANDLE_HALF_THICKNESS_M + g)
+                p = np.array([cup0[0], y, TCP_Z_M + 0.02]) + lift
+                cmd.send(a, pose(p))
+            yield

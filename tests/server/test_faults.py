@@ -1,0 +1,195 @@
+"""Bad input and faults: each gets a clear error or a safe hold; the server stays up."""
+
+from __future__ import annotations
+
+import json
+
+import httpx
+import pytest
+from websockets.exceptions import ConnectionClosed
+
+from tactar.server import ServerThread
+from tests.server.server_doubles import TOKEN, ManualFeed, WsClient, hello, wait_for, xr_frame
+from tests.teleop.teleop_doubles import RecordingRobot
+
+
+def controller(server: ServerThread) -> WsClient:
+    ws = WsClient(f"{server.ws_url}?token={TOKEN}")
+    ws.send(hello())
+    assert ws.next_json("welcome")["role"] == "control"
+    return ws
+
+
+def engage(ws: WsClient) -> int:
+    ws.send(xr_frame(0))
+    ws.send(xr_frame(1, grip=True))
+    ws.send(xr_frame(2, grip=True, dx=0.001))
+    ws.next_json("state", where=lambda m: m["arms"]["main"]["engaged"])
+    return 3
+
+
+def still_up(server: ServerThread) -> dict:
+    r = httpx.get(f"{server.url}/api/state", timeout=10)
+    assert r.status_code == 200
+    return r.json()
+
+
+@pytest.mark.parametrize(
+    ("payload", "code"),
+    [
+        ("{not json", "malformed"),
+        ("[1, 2, 3]", "malformed"),
+        ('{"no_type": 1}', "malformed"),
+        ('{"type": "teleport", "where": "mars"}', "unknown_type"),
+        ('{"type": "ping"}', "malformed"),
+        ('{"type": "ping", "t_client_ms": "soon"}', "malformed"),
+    ],
+)
+def test_malformed_json_gets_an_error_and_is_counted(server: ServerThread, payload: str,
+                                                     code: str) -> None:
+    with controller(server) as ws:
+        ws.send(payload)
+        err = ws.next_json("error")
+        assert err["code"] == code and err["message"]
+        ws.send('{"type": "ping", "t_client_ms": 5}')
+        assert ws.next_json("pong")["t_client_ms"] == 5
+    assert still_up(server)["errors"][code] >= 1
+
+
+def test_binary_uplink_is_refused(server: ServerThread) -> None:
+    with controller(server) as ws:
+        ws.send(b"\x00\xff" * 100)
+        assert ws.next_json("error")["code"] == "binary_unsupported"
+    assert still_up(server)["errors"]["binary_unsupported"] == 1
+
+
+def test_message_before_hello(server: ServerThread) -> None:
+    with WsClient(server.ws_url) as ws:
+        ws.send('{"type": "ping", "t_client_ms": 1}')
+        assert ws.next_json("error")["code"] == "hello_required"
+
+
+def test_huge_messages(server: ServerThread, robot: RecordingRobot) -> None:
+    with controller(server) as ws:
+        ws.send(json.dumps({"type": "ping", "t_client_ms": 1, "pad": "x" * 40_000}))
+        assert ws.next_json("error")["code"] == "too_large"
+    with controller(server) as ws:
+        ws.send("x" * (2 * 1024 * 1024))  # above ws_max_size: the connection is closed
+        with pytest.raises(ConnectionClosed) as info:
+            ws.next_json("never")
+        assert info.value.rcvd is not None and info.value.rcvd.code == 1009
+    assert still_up(server)["arms"]["main"]["engaged"] is False
+    assert ("target", "main") not in robot.calls
+
+
+def test_wrong_schema_version_is_refused_and_closed(server: ServerThread) -> None:
+    with WsClient(f"{server.ws_url}?token={TOKEN}") as ws:
+        ws.send(json.dumps({"type": "hello", "schema": 99}))
+        err = ws.next_json("error")
+        assert err["code"] == "schema_mismatch" and "reload" in err["message"]
+        with pytest.raises(ConnectionClosed) as info:
+            ws.next_json("never")
+        assert info.value.rcvd.code == 4001
+    assert still_up(server)["controller_id"] is None
+
+
+@pytest.mark.parametrize("bad", ["NaN", "null", "Infinity", "1e999"])
+def test_nan_pose_holds_the_arm(server: ServerThread, robot: RecordingRobot, bad: str) -> None:
+    with controller(server) as ws:
+        seq = engage(ws)
+        n_targets = len(robot.targets)
+        frame = xr_frame(seq, grip=True, dx=0.002)
+        frame = frame.replace('"position": [0.202', f'"position": [{bad}')
+        assert bad in frame
+        ws.send(frame)
+        err = ws.next_json("error")
+        assert err["code"] == "invalid_value"
+        state = ws.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])
+        assert "invalid" in state["arms"]["main"]["fault"]
+        assert robot.holding["main"] and len(robot.targets) == n_targets
+
+
+def test_zero_quaternion_holds_the_arm(server: ServerThread, robot: RecordingRobot) -> None:
+    with controller(server) as ws:
+        seq = engage(ws)
+        ws.send(xr_frame(seq, grip=True).replace("[0.0, 0.0, 0.0, 1.0]", "[0, 0, 0, 0]"))
+        assert ws.next_json("error")["code"] == "invalid_value"
+        ws.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])
+
+
+def test_watcher_cannot_drive(server: ServerThread, robot: RecordingRobot) -> None:
+    with controller(server) as owner, WsClient(server.ws_url) as intruder:
+        intruder.send(hello())
+        assert intruder.next_json("welcome")["role"] == "watch"
+        for seq, grip in enumerate([False, True, True, True]):
+            intruder.send(xr_frame(seq, grip=grip, dx=0.01 * seq))
+        assert intruder.next_json("error")["code"] == "not_controller"
+        intruder.send('{"type": "command", "name": "start_episode"}')  # counted, not re-sent
+        intruder.send('{"type": "ping", "t_client_ms": 1}')
+        intruder.next_json("pong")
+        owner.send('{"type": "ping", "t_client_ms": 1}')
+        owner.next_json("pong")
+    state = still_up(server)
+    assert state["errors"]["not_controller"] == 5
+    assert ("target", "main") not in robot.calls and state["recording"]["state"] == "idle"
+
+
+def test_second_client_with_a_wrong_token_only_watches(server: ServerThread) -> None:
+    with WsClient(f"{server.ws_url}?token=guess-guess") as ws:
+        ws.send(hello())
+        welcome = ws.next_json("welcome")
+        assert welcome["role"] == "watch" and "token" in welcome["reason"]
+
+
+def test_client_vanishing_mid_clutch_holds(server: ServerThread, robot: RecordingRobot) -> None:
+    ws = controller(server)
+    engage(ws)
+    ws.ws.socket.close()  # no close handshake: the client just disappears
+    wait_for(lambda: still_up(server)["controller_id"] is None)
+    state = still_up(server)
+    assert state["arms"]["main"]["engaged"] is False
+    assert robot.calls[-1] == ("hold", "main") or ("hold", "main") in robot.calls
+    assert state["arms"]["main"]["fault"] in ("client gone", "deadman: no uplink for 200 ms")
+
+
+def test_deadman_when_the_uplink_stops(server: ServerThread, robot: RecordingRobot) -> None:
+    with controller(server) as ws:
+        engage(ws)
+        n_targets = len(robot.targets)
+        # the socket stays open but no xr_frame comes: the deadman releases the clutch
+        state = ws.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])
+        assert state["arms"]["main"]["fault"] == "deadman: no uplink for 200 ms"
+        assert robot.holding["main"] and len(robot.targets) == n_targets
+        assert state["arms"]["main"]["holding"] is True
+
+
+def test_tracking_lost_holds(server: ServerThread, robot: RecordingRobot) -> None:
+    with controller(server) as ws:
+        seq = engage(ws)
+        ws.send(xr_frame(seq, tracked=False, grip=True))
+        state = ws.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])
+        assert state["arms"]["main"]["fault"] == "tracking lost"
+
+
+def test_sensor_that_stops_is_reported_stale(server: ServerThread, feed: ManualFeed) -> None:
+    with WsClient(server.ws_url) as ws:
+        ws.send(hello())
+        ws.next_json("welcome")
+        feed.emit()
+        ev = ws.next_json("event", where=lambda m: m["name"] == "sensor_stale")
+        assert ev["detail"]["sensor"] == "main_gel"
+        assert still_up(server)["sensors"]["main_gel"]["stale"] is True
+        feed.emit()
+        ws.next_json("event", where=lambda m: m["name"] == "sensor_ok")
+    assert still_up(server)["sensors"]["main_gel"]["frames"] == 2
+
+
+def test_stale_or_repeated_sequence_numbers_are_ignored(server: ServerThread,
+                                                        robot: RecordingRobot) -> None:
+    with controller(server) as ws:
+        seq = engage(ws)
+        n = len(robot.targets)
+        ws.send(xr_frame(seq - 2, grip=True, dx=0.002))  # older than the last one
+        ws.send('{"type": "ping", "t_client_ms": 2}')
+        ws.next_json("pong")
+        assert len(robot.targets) == n

@@ -1,0 +1,81 @@
+"""The real server over a real socket: health, state contract, page, control."""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import numpy as np
+
+from tactar.server import ServerThread
+from tests.server.server_doubles import TOKEN, ManualFeed, WsClient, hello, xr_frame
+from tests.teleop.teleop_doubles import TCP_HOME, RecordingRobot
+
+
+def test_health_and_state_contract(http: httpx.Client) -> None:
+    assert http.get("/api/health").status_code == 200
+    state = http.get("/api/state").json()
+    main = state["arms"]["main"]
+    assert main["tcp"]["position"] == TCP_HOME.position.tolist()
+    assert main["tcp"]["quaternion_wxyz"] == TCP_HOME.quat_wxyz.tolist()
+    assert isinstance(main["gripper_width"], float) and main["engaged"] is False
+    assert set(state["sensors"]) == {"main_gel", "main/wrench"}
+    assert state["sensors"]["main_gel"]["marker_count"] == 63
+    assert state["recording"]["state"] == "idle"
+
+
+def test_page_and_assets_share_the_origin(http: httpx.Client) -> None:
+    page = http.get("/")
+    assert page.status_code == 200 and "tactar test page" in page.text
+    assert http.get("/app.js").text.startswith("console.log")
+
+
+def test_token_holder_controls_and_moves_the_arm(server: ServerThread,
+                                                 robot: RecordingRobot) -> None:
+    with WsClient(f"{server.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        welcome = ws.next_json("welcome")
+        assert welcome["role"] == "control" and welcome["schema"] == 1
+        assert welcome["arms"][0]["name"] == "main" and welcome["arms"][0]["hand"] == "right"
+        ws.send(xr_frame(0))
+        ws.send(xr_frame(1, grip=True))
+        # XR +x is robot -y: 6 mm right moves the TCP 6 mm towards -y (speed-limited steps)
+        for seq in range(2, 200):
+            ws.send(xr_frame(seq, dx=0.006, grip=True))
+            time.sleep(1 / 120)
+            if robot.targets and abs(robot.targets[-1][1].position[1] + 0.006) < 1e-9:
+                break
+        state = ws.next_json("state", where=lambda m: m["echo"] and m["echo"]["seq"] == seq)
+        assert state["arms"]["main"]["engaged"] is True
+        moved = robot.targets[-1][1]
+        np.testing.assert_allclose(moved.position, TCP_HOME.position + [0, -0.006, 0], atol=1e-9)
+
+
+def test_arrow_frames_arrive_as_binary(server: ServerThread, feed: ManualFeed) -> None:
+    with WsClient(f"{server.ws_url}") as ws:
+        ws.send(hello())
+        assert ws.next_json("welcome")["role"] == "watch"
+        t = feed.emit()
+        frame = ws.next_binary(name="main_gel")
+        assert frame.t_capture_ns == t and frame.arrows.shape == (63, 7)
+        wrench = ws.next_binary(name="main/wrench")
+        assert wrench.arrows.shape == (2, 7)
+
+
+def test_single_controller_any_number_of_watchers(server: ServerThread) -> None:
+    with WsClient(f"{server.ws_url}?token={TOKEN}") as a, \
+            WsClient(f"{server.ws_url}?token={TOKEN}") as b, WsClient(server.ws_url) as c:
+        a.send(hello())
+        assert a.next_json("welcome")["role"] == "control"
+        b.send(hello())
+        wb = b.next_json("welcome")
+        assert wb["role"] == "watch" and "take_control" in wb["reason"]
+        c.send(hello())
+        assert c.next_json("welcome")["role"] == "watch"
+        # the controller's clutch is released: a token holder may take over
+        b.send('{"type": "command", "name": "take_control"}')
+        ev = b.next_json("event", where=lambda m: m["name"] == "control")
+        assert ev["detail"]["controller_id"] == wb["client_id"]
+        # a watcher without the token may not
+        c.send('{"type": "command", "name": "take_control"}')
+        assert c.next_json("error")["code"] == "control_denied"
