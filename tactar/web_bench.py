@@ -191,12 +191,13 @@ def _still_rig():
 
 
 def _bench_rig():
-    """The simulator's rig when it is available, else one still arm (no sensors)."""
+    """The simulator's rig (arm + tactile pads, no rendered cameras: they need a GPU to be
+    cheap) when it is available, else one still arm."""
     from tactar.server import ServeSettings, build_rig
 
     try:
-        return build_rig(ServeSettings(sim=True)), "sim"
-    except TactarError:
+        return build_rig(ServeSettings(sim=True, sim_cameras=False)), "sim (no cameras)"
+    except (TactarError, ImportError):
         return _still_rig(), "still arm (tactar.sim unavailable)"
 
 
@@ -238,21 +239,32 @@ def _uplink_phase(browser, duration_s: float) -> dict[str, object]:
 
 
 def run_web_benchmark(*, duration_s: float = 5.0, uplink: bool = True,
-                      web_dir: Path = WEB_DIR) -> dict[str, object]:
-    """Measure and print the WebXR page figures; returns them as a dict."""
-    chromium = _check_ready(web_dir)
-    from playwright.sync_api import sync_playwright
+                      web_dir: Path = WEB_DIR, browser=None) -> dict[str, object]:
+    """Measure and print the WebXR page figures; returns them as a dict.
 
+    ``browser``: a Playwright (sync) Chromium browser to reuse; by default one is launched.
+    """
+    chromium = _check_ready(web_dir)
     results: dict[str, object] = {}
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium, args=list(CHROMIUM_ARGS))
-        try:
-            with _static_server(web_dir) as base:
-                results["work"] = work = _work_phase(browser, base, duration_s)
-            if uplink:
-                results["uplink"] = _uplink_phase(browser, duration_s)
-        finally:
-            browser.close()
+
+    def measure(b) -> None:
+        with _static_server(web_dir) as base:
+            results["work"] = _work_phase(b, base, duration_s)
+        if uplink:
+            results["uplink"] = _uplink_phase(b, duration_s)
+
+    if browser is not None:
+        measure(browser)
+    else:
+        from playwright.sync_api import sync_playwright
+
+        with sync_playwright() as p:
+            b = p.chromium.launch(executable_path=chromium, args=list(CHROMIUM_ARGS))
+            try:
+                measure(b)
+            finally:
+                b.close()
+    work = results["work"]
 
     loop = work["apply_in_loop_ms"]
     figures = [

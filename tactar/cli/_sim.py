@@ -19,8 +19,9 @@ CupOpt = Annotated[str, typer.Option("--cup", help="lift only: soft or hard pape
 
 
 def register(app: typer.Typer) -> None:
-    sim = typer.Typer(help="Simulator: tasks with scores, headless or in the viewer.",
-                      no_args_is_help=True)
+    sim = typer.Typer(
+        help="Simulator: tasks with scores, headless or in the viewer.", no_args_is_help=True
+    )
 
     @sim.command("run")
     def run(

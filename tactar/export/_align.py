@@ -95,13 +95,13 @@ def stream_gaps(
 ) -> StreamGaps:
     """Find intervals of ``times`` longer than ``gap_factor`` x its median period."""
     if len(query) == 0 or len(times) == 0:
-        return StreamGaps(stream, int(len(times)), 0.0, 0, 0.0, 0)
+        return StreamGaps(stream, len(times), 0.0, 0, 0.0, 0)
     lo, hi = int(query[0]), int(query[-1])
     a = max(int(np.searchsorted(times, lo, side="right")) - 1, 0)
     b = min(int(np.searchsorted(times, hi, side="left")) + 1, len(times))
     t = times[a:b]
     if len(t) < 2:
-        return StreamGaps(stream, int(len(t)), 0.0, 0, 0.0, 0)
+        return StreamGaps(stream, len(t), 0.0, 0, 0.0, 0)
     d = np.diff(t)
     median = float(np.median(d))
     limit = max(gap_factor * median, min_gap_s * 1e9)
@@ -111,9 +111,9 @@ def stream_gaps(
         steps += int(np.count_nonzero((query > t[k]) & (query < t[k + 1])))
     return StreamGaps(
         stream=stream,
-        samples=int(len(t)),
+        samples=len(t),
         median_period_s=median * 1e-9,
-        gaps=int(len(big)),
+        gaps=len(big),
         max_gap_s=float(d.max()) * 1e-9,
         steps_in_gaps=steps,
     )

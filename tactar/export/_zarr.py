@@ -161,7 +161,8 @@ def find_episodes(folder: str | Path) -> list[Path]:
         return [folder]
     done = {p.name for p in folder.glob("*.mcap")}
     parts = [
-        p for p in folder.glob(f"*.mcap{PART_SUFFIX}")
+        p
+        for p in folder.glob(f"*.mcap{PART_SUFFIX}")
         if p.name.removesuffix(PART_SUFFIX) not in done
     ]
     files = sorted([*folder.glob("*.mcap"), *parts], key=lambda p: p.name)
@@ -199,8 +200,12 @@ def _streams_of_topics(topics: list[str]) -> set[str]:
         if len(parts) != 3:
             continue
         kind, name, leaf = parts
-        key = {("arm", "state"): "arm", ("arm", "command"): "command",
-               ("tactile", "markers"): "markers", ("camera", "image"): "camera"}.get((kind, leaf))
+        key = {
+            ("arm", "state"): "arm",
+            ("arm", "command"): "command",
+            ("tactile", "markers"): "markers",
+            ("camera", "image"): "camera",
+        }.get((kind, leaf))
         if key:
             out.add(f"{key}/{name}")
     return out
@@ -233,6 +238,34 @@ def _pose9(position: NDArray[np.float64], quat_wxyz: NDArray[np.float64]) -> NDA
     )
 
 
+class ImageSteps:
+    """The images of one camera at the timeline steps, decoded one at a time as they are
+    written (no (T, H, W, 3) array is ever held: fresh memory costs more than decoding).
+
+    Iterating yields (H, W, 3) uint8 RGB frames; a frame repeated on consecutive steps is
+    decoded once.
+    """
+
+    def __init__(self, track: Any, index: NDArray[np.intp], size_hw: tuple[int, int]) -> None:
+        self.track, self.index, self.size_hw = track, index, size_hw
+        self.shape = (len(index), size_hw[0], size_hw[1], 3)
+        self.dtype = np.dtype(np.uint8)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __iter__(self) -> Any:
+        import cv2
+
+        last, rgb = -1, None
+        for i in self.index:
+            if i != last:
+                rgb = self.track.decode(int(i), size_hw=self.size_hw)
+                cv2.cvtColor(rgb, cv2.COLOR_BGR2RGB, dst=rgb)
+                last = i
+            yield rgb
+
+
 class _EpisodeArrays:
     """Resamples one decoded episode onto its timeline."""
 
@@ -249,8 +282,12 @@ class _EpisodeArrays:
 
     def _times(self, stream: str) -> NDArray[np.int64]:
         kind, name = stream.split("/", 1)
-        track = {"arm": self.ep.arms, "command": self.ep.commands, "markers": self.ep.markers,
-                 "camera": self.ep.cameras}[kind][name]
+        track = {
+            "arm": self.ep.arms,
+            "command": self.ep.commands,
+            "markers": self.ep.markers,
+            "camera": self.ep.cameras,
+        }[kind][name]
         return track.time_ns
 
     def arrays(self, q: NDArray[np.int64]) -> tuple[dict[str, NDArray[Any]], list[str]]:
@@ -290,20 +327,13 @@ class _EpisodeArrays:
             flow = interpolate(mk.flow_px, mk.time_ns, q) if interp else mk.flow_px[i]
             out[f"{sensor}_marker_offset"] = flow.astype(np.float32)
             out[f"{sensor}_marker_valid"] = mk.valid[i]
-            out[f"{sensor}_marker_offset_emb"] = self.pcas[sensor].transform(flow).astype(np.float32)
+            out[f"{sensor}_marker_offset_emb"] = (
+                self.pcas[sensor].transform(flow).astype(np.float32)
+            )
         h, w = self.cfg.image_size_hw
         for cam in sorted(s.split("/", 1)[1] for s in self.streams if s.startswith("camera/")):
             track = self.ep.cameras[cam]
-            idx = nearest_index(track.time_ns, q)
-            imgs = np.empty((len(q), h, w, 3), dtype=np.uint8)
-            last = -1
-            for k, i in enumerate(idx):
-                if i == last:
-                    imgs[k] = imgs[k - 1]
-                    continue
-                imgs[k] = track.decode(int(i), size_hw=(h, w))[:, :, ::-1]  # BGR -> RGB
-                last = i
-            out[f"{cam}_img"] = imgs
+            out[f"{cam}_img"] = ImageSteps(track, nearest_index(track.time_ns, q), (h, w))
         out["timestamp"] = q.astype(np.float64) * 1e-9
         return out, notes
 
@@ -329,7 +359,10 @@ class _EpisodeArrays:
             else:
                 twidth[ok] = cmd.gripper_width_m[src[ok]]
             if not ok.all() and fill == "pose":
-                note = f"{arm}: {int((~ok).sum())} steps before the first command hold the measured pose"
+                note = (
+                    f"{arm}: {int((~ok).sum())} steps before the first command "
+                    "hold the measured pose"
+                )
         return tpos, tquat, twidth, note
 
 
@@ -340,8 +373,11 @@ def _codec(key: str, image_codec: str = "lz4") -> Any:
     import numcodecs
 
     if key.endswith("_img"):  # decoded JPEG frames barely compress: favour speed
-        return numcodecs.Blosc(cname=image_codec, clevel=5 if image_codec == "lz4" else 1,
-                               shuffle=numcodecs.Blosc.NOSHUFFLE)
+        return numcodecs.Blosc(
+            cname=image_codec,
+            clevel=5 if image_codec == "lz4" else 1,
+            shuffle=numcodecs.Blosc.NOSHUFFLE,
+        )
     return numcodecs.Blosc(cname="zstd", clevel=3, shuffle=numcodecs.Blosc.BITSHUFFLE)
 
 
@@ -354,10 +390,18 @@ class _FrameChunks:
     the metadata (``.zarray``) still comes from zarr, and the length is set at the end.
     """
 
-    def __init__(self, group: Any, folder: Path, key: str, frame_shape: tuple[int, ...],
-                 dtype: Any, codec: Any) -> None:
-        self.array = group.create_array(key, shape=(0, *frame_shape), chunks=(1, *frame_shape),
-                                        dtype=dtype, compressors=codec)
+    def __init__(
+        self,
+        group: Any,
+        folder: Path,
+        key: str,
+        frame_shape: tuple[int, ...],
+        dtype: Any,
+        codec: Any,
+    ) -> None:
+        self.array = group.create_array(
+            key, shape=(0, *frame_shape), chunks=(1, *frame_shape), dtype=dtype, compressors=codec
+        )
         self.array.attrs["color"] = "rgb"
         self.folder = folder / key
         self.folder.mkdir(parents=True, exist_ok=True)
@@ -365,7 +409,8 @@ class _FrameChunks:
         self.suffix = ".0" * len(frame_shape)
         self.length = 0
 
-    def append(self, frames: NDArray[Any]) -> None:
+    def append(self, frames: Any) -> None:
+        """Frames (T, H, W, C): an array or an :class:`ImageSteps`."""
         for frame in frames:
             data = self.codec.encode(np.ascontiguousarray(frame))
             (self.folder / f"{self.length}{self.suffix}").write_bytes(data)
@@ -391,7 +436,7 @@ class _ZarrOut:
         self.shapes: dict[str, tuple[tuple[int, ...], str]] = {}
         self.ends: list[int] = []
 
-    def append(self, arrays: dict[str, NDArray[Any]]) -> None:
+    def append(self, arrays: dict[str, Any]) -> None:
         if self.shapes and set(arrays) != set(self.shapes):
             different = sorted(set(self.shapes) ^ set(arrays))
             raise ExportError(f"episode keys differ from the first episode's: {different}")
@@ -407,8 +452,14 @@ class _ZarrOut:
             if key.endswith("_img"):
                 arr = self.images.get(key)
                 if arr is None:
-                    arr = _FrameChunks(self.data, self.path / "data", key, value.shape[1:],
-                                       value.dtype, _codec(key, self.image_codec))
+                    arr = _FrameChunks(
+                        self.data,
+                        self.path / "data",
+                        key,
+                        value.shape[1:],
+                        value.dtype,
+                        _codec(key, self.image_codec),
+                    )
                     self.images[key] = arr
                 arr.append(value)
             else:
@@ -422,14 +473,22 @@ class _ZarrOut:
             value = np.concatenate(parts, axis=0)
             rows = max(1, min(len(value), (1 << 22) // max(1, value[0].nbytes)))
             arr = self.data.create_array(
-                key, shape=value.shape, chunks=(rows, *value.shape[1:]), dtype=value.dtype,
+                key,
+                shape=value.shape,
+                chunks=(rows, *value.shape[1:]),
+                dtype=value.dtype,
                 compressors=_codec(key),
             )
             arr[...] = value
         meta = self.root.require_group("meta")
         ends = np.asarray(self.ends, dtype=np.int64)
-        arr = meta.create_array("episode_ends", shape=ends.shape, chunks=(max(1, len(ends)),),
-                                dtype=np.int64, compressors=None)
+        arr = meta.create_array(
+            "episode_ends",
+            shape=ends.shape,
+            chunks=(max(1, len(ends)),),
+            dtype=np.int64,
+            compressors=None,
+        )
         arr[:] = ends
         self.root.attrs.update(attrs)
 
@@ -486,8 +545,9 @@ def export_zarr(
     def skip(path: Path, reason: str) -> None:
         if not cfg.skip_bad:
             raise ExportError(f"{path.name}: {reason} (pass --skip-bad to skip such episodes)")
-        report.skipped.append(EpisodeReport(str(path), "?", "?", 0, 0.0, 0.0, (0.0, 0.0), [],
-                                            False, reason))
+        report.skipped.append(
+            EpisodeReport(str(path), "?", "?", 0, 0.0, 0.0, (0.0, 0.0), [], False, reason)
+        )
 
     streams_by: dict[Path, set[str]] = {}
     for p in paths:
@@ -529,8 +589,10 @@ def export_zarr(
             report.episodes.append(rep)
             report.recorded_s += rep.duration_s
         if not report.episodes:
-            raise ExportError("no episode was exported" + (
-                f" (labels {list(cfg.labels)} matched none)" if cfg.labels else ""))
+            raise ExportError(
+                "no episode was exported"
+                + (f" (labels {list(cfg.labels)} matched none)" if cfg.labels else "")
+            )
         report.keys = dict(zout.shapes)
         zout.finish(_attrs(report, cfg))
         _move_into_place(tmp, out, overwrite=cfg.overwrite)
@@ -546,16 +608,33 @@ def _export_one(ep: Episode, streams: set[str], cfg: ExportConfig, zout: _ZarrOu
     q = timeline_ns(a, b, cfg.rate_hz)
     base = dict(source=str(ep.path), task=ep.task, label=ep.label, salvaged=not ep.complete)
     if len(q) < 2:
-        return EpisodeReport(**base, steps=0, start_s=0.0, duration_s=0.0, trimmed_s=trimmed,
-                             gaps=[], note="shorter than two timeline steps where all streams overlap")
+        return EpisodeReport(
+            **base,
+            steps=0,
+            start_s=0.0,
+            duration_s=0.0,
+            trimmed_s=trimmed,
+            gaps=[],
+            note="shorter than two timeline steps where all streams overlap",
+        )
     arrays, notes = res.arrays(q)
     zout.append(arrays)
-    gaps = [asdict(stream_gaps(s, res._times(s), q, gap_factor=cfg.gap_factor))
-            for s in sorted(streams) if not s.startswith("command/")]
+    gaps = [
+        asdict(stream_gaps(s, res._times(s), q, gap_factor=cfg.gap_factor))
+        for s in sorted(streams)
+        if not s.startswith("command/")
+    ]
     if not ep.complete:
         notes.append(f"salvaged up to the last complete chunk ({ep.salvage_error})")
-    return EpisodeReport(**base, steps=len(q), start_s=a * 1e-9, duration_s=float(q[-1] - q[0]) * 1e-9,
-                         trimmed_s=trimmed, gaps=gaps, note="; ".join(notes))
+    return EpisodeReport(
+        **base,
+        steps=len(q),
+        start_s=a * 1e-9,
+        duration_s=float(q[-1] - q[0]) * 1e-9,
+        trimmed_s=trimmed,
+        gaps=gaps,
+        note="; ".join(notes),
+    )
 
 
 def _attrs(report: ExportReport, cfg: ExportConfig) -> dict[str, Any]:

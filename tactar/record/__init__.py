@@ -25,7 +25,9 @@ from tactar.record._episode import (
     MarkerTrack,
     load_episode,
 )
-from tactar.record._errors import BadRecordingError, RecordingError
+from tactar.record._errors import BadRecordingError, OutputExistsError, RecordingError
+from tactar.record._hooks import RecordingRobot, StateSampler, camera_callback, marker_callback
+from tactar.record._quality import ForceStability, force_stability, rolling_std
 from tactar.record._recorder import (
     LABELS,
     EpisodeInfo,
@@ -34,7 +36,8 @@ from tactar.record._recorder import (
     RecorderStats,
     SensorInfo,
 )
-from tactar.record._repair import RepairReport, repair_recording
+from tactar.record._repair import RepairReport, relabel_recording, repair_recording
+from tactar.record._summary import RecordingSummary, list_recordings
 
 __all__ = [
     "LABELS",
@@ -44,14 +47,25 @@ __all__ = [
     "ControllerTrack",
     "Episode",
     "EpisodeInfo",
+    "ForceStability",
     "ImageTrack",
     "MarkerTrack",
+    "OutputExistsError",
     "Recorder",
     "RecorderConfig",
     "RecorderStats",
     "RecordingError",
+    "RecordingRobot",
+    "RecordingSummary",
     "RepairReport",
     "SensorInfo",
+    "StateSampler",
+    "camera_callback",
+    "force_stability",
+    "list_recordings",
     "load_episode",
+    "marker_callback",
+    "relabel_recording",
     "repair_recording",
+    "rolling_std",
 ]

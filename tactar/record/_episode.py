@@ -113,8 +113,11 @@ class ImageTrack:
         flag = cv2.IMREAD_COLOR
         if size_hw is not None:
             h0, w0 = _jpeg_size(buf)
-            for factor, reduced in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
-                                    (2, cv2.IMREAD_REDUCED_COLOR_2)):
+            for factor, reduced in (
+                (8, cv2.IMREAD_REDUCED_COLOR_8),
+                (4, cv2.IMREAD_REDUCED_COLOR_4),
+                (2, cv2.IMREAD_REDUCED_COLOR_2),
+            ):
                 if h0 // factor >= size_hw[0] and w0 // factor >= size_hw[1]:
                     flag = reduced
                     break
@@ -136,7 +139,9 @@ def _jpeg_size(buf: NDArray[np.uint8]) -> tuple[int, int]:
             continue
         marker = data[i + 1]
         if marker in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
-            return int.from_bytes(data[i + 5 : i + 7], "big"), int.from_bytes(data[i + 7 : i + 9], "big")
+            return int.from_bytes(data[i + 5 : i + 7], "big"), int.from_bytes(
+                data[i + 7 : i + 9], "big"
+            )
         length = int.from_bytes(data[i + 2 : i + 4], "big")
         i += 2 + length
     return 0, 0
@@ -150,6 +155,15 @@ class ControllerTrack:
     trigger: F64
     squeeze: F64
     engaged: NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class JointTrack:
+    """Joint positions of one arm: ``time_ns`` (T,), ``names`` (J,), ``position`` (T, J)."""
+
+    time_ns: I64
+    names: tuple[str, ...]
+    position: F64
 
 
 @dataclass
@@ -179,6 +193,7 @@ class Episode:
     cameras: dict[str, ImageTrack] = field(default_factory=dict)
     tactile_images: dict[str, ImageTrack] = field(default_factory=dict)
     controllers: dict[str, ControllerTrack] = field(default_factory=dict)
+    joints: dict[str, JointTrack] = field(default_factory=dict)
     events: list[tuple[int, str, dict[str, Any]]] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
 
@@ -198,8 +213,12 @@ class Episode:
 
     def time_range_ns(self) -> tuple[int, int]:
         """(first, last) capture time over every stream."""
-        times = [t.time_ns for d in (self.arms, self.commands, self.markers, self.cameras)
-                 for t in d.values() if len(t.time_ns)]
+        times = [
+            t.time_ns
+            for d in (self.arms, self.commands, self.markers, self.cameras)
+            for t in d.values()
+            if len(t.time_ns)
+        ]
         if not times:
             return 0, 0
         return min(int(t[0]) for t in times), max(int(t[-1]) for t in times)
@@ -258,8 +277,14 @@ def load_episode(
         raw[m.topic].append((m.log_time, m.data))
         counts[m.topic] += 1
     meta, end = episode_metadata(result)
-    ep = Episode(path=path, metadata=meta, end=end, complete=result.complete,
-                 salvage_error=result.error, counts=dict(counts))
+    ep = Episode(
+        path=path,
+        metadata=meta,
+        end=end,
+        complete=result.complete,
+        salvage_error=result.error,
+        counts=dict(counts),
+    )
     for topic, items in raw.items():
         parts = topic.strip("/").split("/")
         kind, name = parts[0], parts[1] if len(parts) > 1 else ""
@@ -276,11 +301,16 @@ def load_episode(
             ep.commands[name] = _command_track(decoded)
         elif kind == "tactile" and leaf == "markers":
             ep.markers[name] = _marker_track(decoded)
+        elif kind == "arm" and leaf == "joints":
+            t, (pos,) = _sorted([m["time_ns"] for m in decoded], [m["position"] for m in decoded])
+            ep.joints[name] = JointTrack(t, tuple(decoded[0]["names"]), np.asarray(pos, np.float64))
         elif kind == "controller" and leaf == "input":
             ep.controllers[name] = _controller_track(decoded)
         elif topic == "/events":
-            ep.events = sorted(((int(d["time_ns"]), d["name"], d.get("detail", {})) for d in decoded),
-                               key=lambda e: e[0])
+            ep.events = sorted(
+                ((int(d["time_ns"]), d["name"], d.get("detail", {})) for d in decoded),
+                key=lambda e: e[0],
+            )
     return ep
 
 

@@ -9,3 +9,7 @@ class RecordingError(TactarError):
 
 class BadRecordingError(InputError):
     """An MCAP file is not a readable tactar episode (truncated, corrupt, wrong content)."""
+
+
+class OutputExistsError(TactarError, FileExistsError):
+    """The output path exists and replacing it was not asked for."""

@@ -94,7 +94,10 @@ class EpisodeFile:
         cid = self._channel(topic, schema)
         log_ns = max(int(log_ns), 0)
         self.writer.add_message(
-            cid, log_time=log_ns, data=data, publish_time=max(int(publish_ns), 0),
+            cid,
+            log_time=log_ns,
+            data=data,
+            publish_time=max(int(publish_ns), 0),
             sequence=self.counts[topic],
         )
         self.counts[topic] += 1
@@ -143,6 +146,9 @@ def unique_path(path: Path) -> Path:
     stem = path.name.removesuffix(".mcap")
     for k in range(2, 10_000):
         candidate = path.with_name(f"{stem}_{k}.mcap")
-        if not candidate.exists() and not candidate.with_name(candidate.name + PART_SUFFIX).exists():
+        if (
+            not candidate.exists()
+            and not candidate.with_name(candidate.name + PART_SUFFIX).exists()
+        ):
             return candidate
     raise FileExistsError(f"no free file name for {path}")

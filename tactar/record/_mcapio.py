@@ -116,7 +116,9 @@ def iter_messages(
                 summary = reader.get_summary()
                 assert summary is not None
                 names = [c.topic for c in summary.channels.values() if keep(c.topic)]
-                for schema, channel, msg in reader.iter_messages(topics=names, log_time_order=False):
+                for schema, channel, msg in reader.iter_messages(
+                    topics=names, log_time_order=False
+                ):
                     result.message_count += 1
                     yield RawMessage(
                         channel.topic,
@@ -154,8 +156,12 @@ def iter_messages(
             sc = schemas.get(ch.schema_id)
             result.message_count += 1
             yield RawMessage(
-                ch.topic, sc.name if sc else "", record.log_time, record.publish_time,
-                record.sequence, record.data,
+                ch.topic,
+                sc.name if sc else "",
+                record.log_time,
+                record.publish_time,
+                record.sequence,
+                record.data,
             )
 
 

@@ -26,11 +26,19 @@ class DropQueue:
         self.dropped: Counter[str] = Counter()
         self.high_water_items = 0
 
-    def put(self, item: Any, *, key: str, nbytes: int = 0, force: bool = False) -> bool:
+    def put(
+        self, item: Any, *, key: str, nbytes: int = 0, force: bool = False, wait: bool = False
+    ) -> bool:
+        """Append ``item``; when full, drop it (count under ``key``) or, with ``wait``
+        (offline producers such as the simulator), wait for room."""
+
+        def full() -> bool:
+            return len(self._items) >= self.max_items or self._bytes + nbytes > self.max_bytes
+
         with self._cond:
-            if not force and (
-                len(self._items) >= self.max_items or self._bytes + nbytes > self.max_bytes
-            ):
+            if not force and wait and self._items:
+                self._cond.wait_for(lambda: not full() or not self._items)
+            elif not force and full():
                 self.dropped[key] += 1
                 return False
             self._items.append((item, nbytes))
@@ -46,6 +54,7 @@ class DropQueue:
                 return None
             item, nbytes = self._items.popleft()
             self._bytes -= nbytes
+            self._cond.notify_all()
             return item
 
     def take_dropped(self) -> dict[str, int]:

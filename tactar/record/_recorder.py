@@ -9,6 +9,8 @@ messages and writes them to the episode's MCAP file, closing a chunk at least ev
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import datetime as _dt
 import logging
 import platform
@@ -27,7 +29,8 @@ import numpy as np
 
 from tactar.camera import Frame
 from tactar.geometry import Transform
-from tactar.record import _schemas as S
+from tactar.record import _schemas as S  # noqa: N812 - short name for the schema module
+from tactar.record._encode import MessageEncoder
 from tactar.record._errors import RecordingError
 from tactar.record._file import EPISODE_META, EpisodeFile, unique_path
 from tactar.record._queue import DropQueue
@@ -71,6 +74,11 @@ class RecorderConfig:
         fsync: fsync after every chunk (survives power loss, not only a killed process).
         jpeg_quality: quality for images passed raw (pre-encoded JPEG is stored as is).
         compression: chunk compression, "zstd", "lz4" or "none".
+        display_rate_hz: the most often the Foxglove display copies of a pose stream
+            (``/arm/<arm>/tcp``, ``/arm/<arm>/target``, ``/controller/<hand>/pose``) are
+            written; the data channels keep every sample.
+        overflow: "drop" (live sources: never block a producer, count the drops) or
+            "wait" (offline producers like the simulator: wait for the writer).
     """
 
     out_dir: Path = Path("recordings")
@@ -84,10 +92,14 @@ class RecorderConfig:
     fsync: bool = True
     jpeg_quality: int = 90
     compression: str = "zstd"
+    display_rate_hz: float = 30.0
+    overflow: Literal["drop", "wait"] = "drop"
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.chunk_s <= 1.0:
-            raise ValueError(f"chunk_s must be in [0.01, 1] s (a crash loses up to it), got {self.chunk_s}")
+            raise ValueError(
+                f"chunk_s must be in [0.01, 1] s (a crash loses up to it), got {self.chunk_s}"
+            )
         if self.compression not in ("zstd", "lz4", "none"):
             raise ValueError(f"compression must be zstd, lz4 or none, got {self.compression!r}")
         if not 1 <= self.jpeg_quality <= 100:
@@ -215,16 +227,22 @@ class Recorder:
         self._closed = False
         self._saved: list[Path] = []
         self._stats = RecorderStats()
-        self._profiles: dict[str, Any] = {}
+        self._encoder = MessageEncoder(self.config)
 
     # ------------------------------------------------------------------ lifetime
     def open(self) -> Recorder:
         if self._closed:
             raise RecordingError("this recorder was closed; make a new one")
         if self._thread is None:
-            self.config.out_dir.mkdir(parents=True, exist_ok=True)
+            try:
+                self.config.out_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RecordingError(
+                    f"cannot create an episode in {self.config.out_dir}: {exc}"
+                ) from exc
             self._thread = threading.Thread(target=self._run, name="tactar-recorder", daemon=True)
             self._thread.start()
+            atexit.register(self.close)  # an interpreter exit still finalises the episode
         return self
 
     def close(self) -> None:
@@ -240,13 +258,17 @@ class Recorder:
             self._queue.put(("close", None), key="control", force=True)
             self._thread.join(timeout=30.0)
             self._thread = None
+            atexit.unregister(self.close)
         self._closed = True
 
     def __enter__(self) -> Recorder:
         return self.open()
 
     def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
     ) -> None:
         self.close()
 
@@ -292,9 +314,13 @@ class Recorder:
                     chunk_max_bytes=self.config.chunk_max_bytes,
                     fsync=self.config.fsync,
                 )
-                file.add_metadata(EPISODE_META, self._episode_metadata(task, start_ns, now, metadata))
+                file.add_metadata(
+                    EPISODE_META, self._episode_metadata(task, start_ns, now, metadata)
+                )
             except OSError as exc:
-                raise RecordingError(f"cannot create an episode in {self.config.out_dir}: {exc}") from exc
+                raise RecordingError(
+                    f"cannot create an episode in {self.config.out_dir}: {exc}"
+                ) from exc
             ep = _Episode(file, task, start_ns)
             self._queue.take_dropped()
             self._queue.put(("start", ep), key="control", force=True)
@@ -389,7 +415,12 @@ class Recorder:
     # ------------------------------------------------------------------ writes
     def _put(self, kind: str, key: str, payload: tuple[Any, ...], nbytes: int = 256) -> None:
         if self._active:
-            self._queue.put((kind, (key, payload, int(self._clock()))), key=key, nbytes=nbytes)
+            self._queue.put(
+                (kind, (key, payload, int(self._clock()))),
+                key=key,
+                nbytes=nbytes,
+                wait=self.config.overflow == "wait",
+            )
 
     def write_arm_state(self, arm: str, state: ArmState) -> None:
         """Measured TCP pose, wrench, gripper and accepted target of one arm."""
@@ -459,6 +490,15 @@ class Recorder:
         t = int(t)
         self._put("image", topic, (camera, t, jpeg, image), nbytes=nbytes)
 
+    def write_joint_state(
+        self, arm: str, names: Sequence[str], position: Sequence[float], time_ns: int
+    ) -> None:
+        """Joint positions of one arm (rad / m), named as in its robot model; for drawing
+        the robot bodies in the preview."""
+        self._put(
+            "joints", S.joints_topic(arm), (tuple(names), tuple(map(float, position)), int(time_ns))
+        )
+
     def write_controller(
         self,
         hand: str,
@@ -478,8 +518,9 @@ class Recorder:
             (hand, T_world_controller, t, float(trigger), float(squeeze), tuple(buttons), engaged),
         )
 
-    def write_event(self, name: str, detail: Mapping[str, Any] | None = None, *,
-                    time_ns: int | None = None) -> None:
+    def write_event(
+        self, name: str, detail: Mapping[str, Any] | None = None, *, time_ns: int | None = None
+    ) -> None:
         """A discrete event (perturbation, clutch, safety stop) on ``/events``."""
         t = int(self._clock()) if time_ns is None else int(time_ns)
         self._put("event", S.EVENTS_TOPIC, (name, dict(detail or {}), t))
@@ -496,7 +537,9 @@ class Recorder:
             "started_utc": now.isoformat(timespec="milliseconds"),
             "wall_time_at_start_ns": str(time.time_ns()),
             "software": software_versions(),
-            "sensors": {k: {"profile": v.profile, "arm": v.arm} for k, v in self.config.sensors.items()},
+            "sensors": {
+                k: {"profile": v.profile, "arm": v.arm} for k, v in self.config.sensors.items()
+            },
             "cameras": list(self.config.cameras),
             "host": platform.node(),
         }
@@ -528,17 +571,15 @@ class Recorder:
                         payload.done.set()
                         ep = None
                     elif ep is not None and ep.error is None:
-                        self._write(ep.file, kind, payload)
+                        self._stats.written += self._encoder.write(ep.file, kind, payload)
                 if ep is not None and ep.error is None:
                     ep.file.maybe_flush(self.config.chunk_s)
             except Exception as exc:  # a broken disk must not kill the thread
                 log.exception("recorder writer failed")
                 if ep is not None and ep.error is None:
                     ep.error = f"{type(exc).__name__}: {exc}"
-                    try:
+                    with contextlib.suppress(OSError):
                         ep.file.abort(delete=False)
-                    except OSError:
-                        pass
                 if item is not None and item[0] == "stop":
                     item[1][0].error = item[1][0].error or str(exc)
                     item[1][0].done.set()
@@ -575,116 +616,7 @@ class Recorder:
             bytes=path.stat().st_size,
         )
         if dropped:
-            log.warning("episode %s dropped %d writes: %s", path.name, sum(dropped.values()), dropped)
+            log.warning(
+                "episode %s dropped %d writes: %s", path.name, sum(dropped.values()), dropped
+            )
         ep.done.set()
-
-    def _profile(self, sensor: str) -> Any | None:
-        if sensor not in self._profiles:
-            info = self.config.sensors.get(sensor)
-            profile = None
-            if info is not None:
-                from tactar.tactile import load_profile
-
-                try:
-                    profile = load_profile(info.profile)
-                except Exception as exc:
-                    log.warning("sensor %s: no profile for arrows: %s", sensor, exc)
-            self._profiles[sensor] = profile
-        return self._profiles[sensor]
-
-    def _write(self, f: EpisodeFile, kind: str, payload: tuple[str, tuple[Any, ...], int]) -> None:
-        topic, args, pub = payload
-        n0 = sum(f.counts.values())
-        if kind == "arm":
-            arm, st = args
-            T, tgt = st.T_world_tcp, st.T_world_target
-            msg = {
-                "time_ns": int(st.time_ns),
-                "position_m": T.position.tolist(),
-                "quat_wxyz": T.quat_wxyz.tolist(),
-                "wrench_tcp": np.asarray(st.wrench_tcp, dtype=np.float64).reshape(6).tolist(),
-                "gripper_width_m": float(st.gripper_width_m),
-                "gripper_force_n": float(st.gripper_force_n),
-                "holding": bool(st.holding),
-                "target_position_m": None if tgt is None else tgt.position.tolist(),
-                "target_quat_wxyz": None if tgt is None else tgt.quat_wxyz.tolist(),
-            }
-            t = int(st.time_ns)
-            f.add(topic, "tactar.ArmState", S.dumps(msg), log_ns=t, publish_ns=pub)
-            tf = S.frame_transform(t, S.WORLD_FRAME, S.tcp_frame(arm), T)
-            f.add(S.arm_tf_topic(arm), "foxglove.FrameTransform", S.dumps(tf), log_ns=t,
-                  publish_ns=pub)
-        elif kind == "cmd":
-            arm, T, width, force, accepted, source, t = args
-            msg = {
-                "time_ns": t,
-                "position_m": None if T is None else T.position.tolist(),
-                "quat_wxyz": None if T is None else T.quat_wxyz.tolist(),
-                "gripper_width_m": None if width is None else float(width),
-                "gripper_max_force_n": None if force is None else float(force),
-                "accepted": bool(accepted),
-                "source": source,
-            }
-            f.add(topic, "tactar.Command", S.dumps(msg), log_ns=t, publish_ns=pub)
-            if T is not None:
-                pose = S.pose_in_frame(t, S.WORLD_FRAME, T)
-                f.add(S.target_pose_topic(arm), "foxglove.PoseInFrame", S.dumps(pose), log_ns=t,
-                      publish_ns=pub)
-        elif kind == "markers":
-            sensor, fr, arrows = args
-            t = int(fr.time_ns)
-            msg = {
-                "time_ns": t,
-                "index": int(fr.index),
-                "image_size": [int(fr.image_size[0]), int(fr.image_size[1])],
-                "frame_valid": bool(fr.frame_valid),
-                "flow_px": S.rounded(fr.flow_px),
-                "reference_px": S.rounded(fr.reference_px),
-                "valid": np.asarray(fr.valid, dtype=np.int8).tolist(),
-                "inferred": np.asarray(fr.inferred, dtype=np.int8).tolist(),
-            }
-            f.add(topic, "tactar.MarkerFrame", S.dumps(msg), log_ns=t, publish_ns=pub)
-            if arrows is None:
-                profile = self._profile(sensor)
-                if profile is not None and profile.kind == "optical":
-                    from tactar.tactile.field import marker_arrows
-
-                    arrows = marker_arrows(profile, fr)
-            if arrows is not None:
-                info = self.config.sensors.get(sensor)
-                frame_id = S.tcp_frame(info.arm if info else "main")
-                upd = S.scene_update_arrows(t, frame_id, sensor, arrows.start_tcp, arrows.end_tcp,
-                                            arrows.heat)
-                f.add(S.arrows_topic(sensor), "foxglove.SceneUpdate", S.dumps(upd), log_ns=t,
-                      publish_ns=pub)
-        elif kind == "image":
-            name, t, jpeg, image = args
-            if jpeg is None:
-                import cv2
-
-                ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self.config.jpeg_quality])
-                if not ok:
-                    raise RecordingError(f"JPEG encoding failed for {name}")
-                jpeg = buf.tobytes()
-            msg = S.compressed_image(t, name, jpeg)
-            f.add(topic, "foxglove.CompressedImage", S.dumps(msg), log_ns=t, publish_ns=pub)
-        elif kind == "controller":
-            hand, T, t, trigger, squeeze, buttons, engaged = args
-            msg = {
-                "time_ns": t,
-                "position_m": T.position.tolist(),
-                "quat_wxyz": T.quat_wxyz.tolist(),
-                "trigger": trigger,
-                "squeeze": squeeze,
-                "buttons": [int(b) for b in buttons],
-                "engaged": bool(engaged),
-            }
-            f.add(topic, "tactar.ControllerInput", S.dumps(msg), log_ns=t, publish_ns=pub)
-            pose = S.pose_in_frame(t, S.WORLD_FRAME, T)
-            f.add(S.controller_pose_topic(hand), "foxglove.PoseInFrame", S.dumps(pose), log_ns=t,
-                  publish_ns=pub)
-        elif kind == "event":
-            name, detail, t = args
-            msg = {"time_ns": t, "name": name, "detail": detail}
-            f.add(topic, "tactar.Event", S.dumps(msg), log_ns=t, publish_ns=pub)
-        self._stats.written += sum(f.counts.values()) - n0

@@ -24,51 +24,60 @@ WORLD_FRAME = "world"
 # ------------------------------------------------------------------------------- topics
 
 
+def _n(name: str) -> str:
+    """A name as one topic level ("main/wrench" -> "main_wrench")."""
+    return name.replace("/", "_").strip() or "_"
+
+
 def arm_state_topic(arm: str) -> str:
-    return f"/arm/{arm}/state"
+    return f"/arm/{_n(arm)}/state"
 
 
 def arm_tf_topic(arm: str) -> str:
-    return f"/arm/{arm}/tcp"
+    return f"/arm/{_n(arm)}/tcp"
 
 
 def command_topic(arm: str) -> str:
-    return f"/arm/{arm}/command"
+    return f"/arm/{_n(arm)}/command"
 
 
 def target_pose_topic(arm: str) -> str:
-    return f"/arm/{arm}/target"
+    return f"/arm/{_n(arm)}/target"
 
 
 def markers_topic(sensor: str) -> str:
-    return f"/tactile/{sensor}/markers"
+    return f"/tactile/{_n(sensor)}/markers"
 
 
 def arrows_topic(sensor: str) -> str:
-    return f"/tactile/{sensor}/arrows"
+    return f"/tactile/{_n(sensor)}/arrows"
 
 
 def tactile_image_topic(sensor: str) -> str:
-    return f"/tactile/{sensor}/image"
+    return f"/tactile/{_n(sensor)}/image"
 
 
 def camera_topic(camera: str) -> str:
-    return f"/camera/{camera}/image"
+    return f"/camera/{_n(camera)}/image"
 
 
 def controller_pose_topic(hand: str) -> str:
-    return f"/controller/{hand}/pose"
+    return f"/controller/{_n(hand)}/pose"
 
 
 def controller_input_topic(hand: str) -> str:
-    return f"/controller/{hand}/input"
+    return f"/controller/{_n(hand)}/input"
+
+
+def joints_topic(arm: str) -> str:
+    return f"/arm/{_n(arm)}/joints"
 
 
 EVENTS_TOPIC = "/events"
 
 
 def tcp_frame(arm: str) -> str:
-    return f"{arm}_tcp"
+    return f"{_n(arm)}_tcp"
 
 
 # ------------------------------------------------------------------------------ schemas
@@ -208,6 +217,15 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "engaged": _BOOL,
         },
     ),
+    "tactar.JointState": _obj(
+        "tactar.JointState",
+        {
+            "time_ns": {"type": "integer"},
+            "names": _arr(_STR, "joint names of the robot model (MuJoCo for the simulator)"),
+            "position": _arr(_NUM, "rad for revolute joints, m for prismatic ones"),
+        },
+        "joint positions, for drawing the robot bodies",
+    ),
     "tactar.Event": _obj(
         "tactar.Event",
         {"time_ns": {"type": "integer"}, "name": _STR, "detail": {"type": "object"}},
@@ -261,13 +279,13 @@ def pose_in_frame(time_ns: int, frame_id: str, T: Transform) -> dict[str, Any]:
     return {"timestamp": _stamp(time_ns), "frame_id": frame_id, "pose": _pose(T)}
 
 
-def compressed_image(time_ns: int, frame_id: str, data: bytes, fmt: str = "jpeg") -> dict[str, Any]:
-    return {
-        "timestamp": _stamp(time_ns),
-        "frame_id": frame_id,
-        "data": base64.b64encode(data).decode("ascii"),
-        "format": fmt,
-    }
+def compressed_image_bytes(time_ns: int, frame_id: str, data: bytes, fmt: str = "jpeg") -> bytes:
+    """A ``foxglove.CompressedImage`` JSON message (base64 data), built without
+    re-scanning the base64 text through the JSON encoder."""
+    head = json.dumps(
+        {"timestamp": _stamp(time_ns), "frame_id": frame_id, "format": fmt}, separators=(",", ":")
+    )
+    return b"".join([head[:-1].encode(), b',"data":"', base64.b64encode(data), b'"}'])
 
 
 def _heat_rgb(heat: NDArray[np.float32]) -> NDArray[np.float64]:
@@ -297,8 +315,12 @@ def scene_update_arrows(
     start: NDArray[np.floating],
     end: NDArray[np.floating],
     heat: NDArray[np.floating],
-) -> dict[str, Any]:
-    """One SceneEntity of arrows (tails ``start``, heads ``end``, (N, 3) m in ``frame_id``)."""
+) -> bytes:
+    """A ``foxglove.SceneUpdate`` JSON message: one SceneEntity of arrows.
+
+    Tails ``start`` and heads ``end`` are (N, 3) metres in ``frame_id``; ``heat`` (N,)
+    in [0, 1] colours them blue -> green -> red.
+    """
     s = np.asarray(start, dtype=np.float64)
     v = np.asarray(end, dtype=np.float64) - s
     length = np.linalg.norm(v, axis=1)
@@ -309,34 +331,32 @@ def scene_update_arrows(
     head = np.minimum(0.35 * length, 0.002)
     cols = np.concatenate(
         [s, q[:, 1:], q[:, :1], (length - head)[:, None], head[:, None], rgb], axis=1
-    ).tolist()
-    arrows = [
-        {
-            "pose": {
-                "position": {"x": c[0], "y": c[1], "z": c[2]},
-                "orientation": {"x": c[3], "y": c[4], "z": c[5], "w": c[6]},
-            },
-            "shaft_length": c[7],
-            "shaft_diameter": 0.0004,
-            "head_length": c[8],
-            "head_diameter": 0.001,
-            "color": {"r": c[9], "g": c[10], "b": c[11], "a": 1.0},
-        }
-        for c in cols
-    ]
-    return {
-        "deletions": [],
-        "entities": [
-            {
-                "timestamp": _stamp(time_ns),
-                "frame_id": frame_id,
-                "id": entity_id,
-                "lifetime": {"sec": 0, "nsec": 0},
-                "frame_locked": True,
-                "arrows": arrows,
-            }
-        ],
+    )
+    arrows = ",".join(_ARROW_TEMPLATE % tuple(row) for row in cols.tolist())
+    entity = {
+        "timestamp": _stamp(time_ns),
+        "frame_id": frame_id,
+        "id": entity_id,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": True,
+        "metadata": [],
+        # every primitive list present (empty), as readers of the schema expect
+        **{
+            k: []
+            for k in ("cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")
+        },
     }
+    head = json.dumps(entity, separators=(",", ":"))[:-1]
+    return f'{{"deletions":[],"entities":[{head},"arrows":[{arrows}]}}]}}'.encode()
+
+
+# one arrow, formatted in C (``%``) rather than through the JSON encoder: 4x faster
+_ARROW_TEMPLATE = (
+    '{"pose":{"position":{"x":%.6f,"y":%.6f,"z":%.6f},'
+    '"orientation":{"x":%.5f,"y":%.5f,"z":%.5f,"w":%.5f}},'
+    '"shaft_length":%.6f,"shaft_diameter":0.0004,"head_length":%.6f,"head_diameter":0.001,'
+    '"color":{"r":%.3f,"g":%.3f,"b":%.3f,"a":1.0}}'
+)
 
 
 def rounded(values: NDArray[np.floating], decimals: int = 4) -> list[float]:

@@ -19,7 +19,6 @@ from typing import Any
 import cv2
 import numpy as np
 
-from tactar.camera import Frame
 from tactar.geometry import Transform, quat_from_axis_angle
 from tactar.record._recorder import Recorder, RecorderConfig, SensorInfo
 from tactar.robot import ArmState
@@ -35,7 +34,9 @@ def _tactile_material(n: int = 60) -> tuple[list[MarkerFrame], list[bytes], Any]
     seq = synthetic_sequence(profile, "shear", n_frames=n, degraded=True)
     tracker = MarkerTracker(profile)
     frames = [tracker.update(img, time_ns=0, index=i) for i, img in enumerate(seq.images)]
-    jpegs = [cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])[1].tobytes() for img in seq.images]
+    jpegs = [
+        cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])[1].tobytes() for img in seq.images
+    ]
     return frames, jpegs, profile
 
 
@@ -43,8 +44,11 @@ def _camera_jpegs(size_wh: tuple[int, int], n: int = 30, seed: int = 0) -> list[
     """Smooth textured frames (a JPEG of realistic size, not noise)."""
     rng = np.random.default_rng(seed)
     w, h = size_wh
-    base = cv2.resize(rng.integers(0, 255, (h // 16, w // 16, 3), dtype=np.uint8), (w, h),
-                      interpolation=cv2.INTER_CUBIC)
+    base = cv2.resize(
+        rng.integers(0, 255, (h // 16, w // 16, 3), dtype=np.uint8),
+        (w, h),
+        interpolation=cv2.INTER_CUBIC,
+    )
     out = []
     for i in range(n):
         img = np.roll(base, 4 * i, axis=1)
@@ -55,10 +59,19 @@ def _camera_jpegs(size_wh: tuple[int, int], n: int = 30, seed: int = 0) -> list[
 
 def _arm_state(t_ns: int) -> ArmState:
     s = t_ns * 1e-9
-    T = Transform(position=np.array([0.4 + 0.05 * np.sin(s), 0.02 * np.cos(s), 0.2]),
-                  quat_wxyz=quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), 0.1 * s))
-    return ArmState(time_ns=t_ns, T_world_tcp=T, wrench_tcp=np.array([0, 0, -5 + np.sin(7 * s), 0, 0, 0.1]),
-                    gripper_width_m=0.03, gripper_force_n=20.0, T_world_target=T, holding=False)
+    T = Transform(
+        position=np.array([0.4 + 0.05 * np.sin(s), 0.02 * np.cos(s), 0.2]),
+        quat_wxyz=quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), 0.1 * s),
+    )
+    return ArmState(
+        time_ns=t_ns,
+        T_world_tcp=T,
+        wrench_tcp=np.array([0, 0, -5 + np.sin(7 * s), 0, 0, 0.1]),
+        gripper_width_m=0.03,
+        gripper_force_n=20.0,
+        T_world_target=T,
+        holding=False,
+    )
 
 
 def _paced(rate_hz: float, stop: threading.Event, fn: Any) -> threading.Thread:
@@ -81,13 +94,18 @@ def _paced(rate_hz: float, stop: threading.Event, fn: Any) -> threading.Thread:
 def bench_recording(duration_s: float = 10.0, out_dir: Path | None = None) -> dict[str, Any]:
     frames, tactile_jpegs, profile = _tactile_material()
     arrows = [marker_arrows(profile, f) for f in frames]
-    cams = {"wrist": _camera_jpegs((640, 480), seed=1), "external": _camera_jpegs((640, 480), seed=2)}
+    cams = {
+        "wrist": _camera_jpegs((640, 480), seed=1),
+        "external": _camera_jpegs((640, 480), seed=2),
+    }
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(out_dir or tmp)
-        cfg = RecorderConfig(out_dir=folder, task="bench",
-                             sensors={"left": SensorInfo("gelsight-mini"),
-                                      "right": SensorInfo("gelsight-mini")},
-                             cameras=tuple(cams))
+        cfg = RecorderConfig(
+            out_dir=folder,
+            task="bench",
+            sensors={"left": SensorInfo("gelsight-mini"), "right": SensorInfo("gelsight-mini")},
+            cameras=tuple(cams),
+        )
         stop = threading.Event()
         with Recorder(cfg) as rec:
             rec.start_episode()
@@ -103,19 +121,27 @@ def bench_recording(duration_s: float = 10.0, out_dir: Path | None = None) -> di
                 def fn(k: int, t: int) -> None:
                     i = k % len(frames)
                     f = frames[i]
-                    mf = MarkerFrame(t, k, f.reference_px, f.flow_px, f.valid, f.inferred, True, f.image_size)
+                    mf = MarkerFrame(
+                        t, k, f.reference_px, f.flow_px, f.valid, f.inferred, True, f.image_size
+                    )
                     rec.write_marker_frame(name, mf, arrows[i])
                     rec.write_image(name, jpeg=tactile_jpegs[i], time_ns=t, tactile=True)
+
                 return fn
 
             def camera(name: str):
                 def fn(k: int, t: int) -> None:
                     rec.write_image(name, jpeg=cams[name][k % len(cams[name])], time_ns=t)
+
                 return fn
 
-            threads = [_paced(120.0, stop, state), _paced(30.0, stop, tactile("left")),
-                       _paced(30.0, stop, tactile("right")), _paced(30.0, stop, camera("wrist")),
-                       _paced(30.0, stop, camera("external"))]
+            threads = [
+                _paced(120.0, stop, state),
+                _paced(30.0, stop, tactile("left")),
+                _paced(30.0, stop, tactile("right")),
+                _paced(30.0, stop, camera("wrist")),
+                _paced(30.0, stop, camera("external")),
+            ]
             time.sleep(duration_s)
             stop.set()
             for th in threads:
@@ -139,14 +165,24 @@ def bench_recording(duration_s: float = 10.0, out_dir: Path | None = None) -> di
     }
 
 
-def write_synthetic_episode(folder: Path, *, seconds: float = 30.0, camera_wh: tuple[int, int] = (320, 240),
-                            task: str = "bench", sensors: tuple[str, ...] = ("left", "right")) -> Path:
+def write_synthetic_episode(
+    folder: Path,
+    *,
+    seconds: float = 30.0,
+    camera_wh: tuple[int, int] = (320, 240),
+    task: str = "bench",
+    sensors: tuple[str, ...] = ("left", "right"),
+) -> Path:
     """An episode written as fast as possible with synthetic timestamps (120 Hz arm,
     30 Hz tactile and camera); returns the file."""
     frames, _, _ = _tactile_material()
     cam = _camera_jpegs(camera_wh, seed=3)
-    cfg = RecorderConfig(out_dir=folder, task=task, fsync=False,
-                         sensors={s: SensorInfo("gelsight-mini") for s in sensors})
+    cfg = RecorderConfig(
+        out_dir=folder,
+        task=task,
+        fsync=False,
+        sensors={s: SensorInfo("gelsight-mini") for s in sensors},
+    )
     with Recorder(cfg) as rec:
         rec.start_episode()
         for k in range(int(seconds * 120)):
@@ -158,8 +194,19 @@ def write_synthetic_episode(folder: Path, *, seconds: float = 30.0, camera_wh: t
                 j = k // 4
                 f = frames[j % len(frames)]
                 for s in sensors:
-                    rec.write_marker_frame(s, MarkerFrame(t + 2_000_000, j, f.reference_px, f.flow_px,
-                                                          f.valid, f.inferred, True, f.image_size))
+                    rec.write_marker_frame(
+                        s,
+                        MarkerFrame(
+                            t + 2_000_000,
+                            j,
+                            f.reference_px,
+                            f.flow_px,
+                            f.valid,
+                            f.inferred,
+                            True,
+                            f.image_size,
+                        ),
+                    )
                 rec.write_image("wrist", jpeg=cam[j % len(cam)], time_ns=t + 5_000_000)
             if k % 1000 == 0:
                 time.sleep(0.05)  # let the writer keep up: this is not the drop test
@@ -192,11 +239,15 @@ def bench_export(seconds: float = 30.0) -> dict[str, Any]:
     }
 
 
-def run_record_benchmark(*, duration_s: float = 10.0, export_seconds: float = 30.0) -> dict[str, Any]:
+def run_record_benchmark(
+    *, duration_s: float = 10.0, export_seconds: float = 30.0
+) -> dict[str, Any]:
     """Both benchmarks; prints a short table and returns the figures."""
     results = {**bench_recording(duration_s), **bench_export(export_seconds)}
-    results["record_ok"] = (results["record_dropped"] == 0
-                            and results["record_writer_cpu_fraction"] <= TARGET_WRITER_CPU)
+    results["record_ok"] = (
+        results["record_dropped"] == 0
+        and results["record_writer_cpu_fraction"] <= TARGET_WRITER_CPU
+    )
     results["export_ok"] = results["export_realtime_per_core"] >= TARGET_EXPORT_RT
     for k, v in results.items():
         print(f"{k:32s} {v}")

@@ -9,6 +9,7 @@ the tactile or camera streams.
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import logging
 import queue
 import threading
@@ -68,23 +69,17 @@ class ControlThread:
         next_tick = time.monotonic()
         while not self._stop.is_set():
             timeout = next_tick - time.monotonic()
-            job = None
             if timeout > 0:
-                try:
-                    job = self._jobs.get(timeout=timeout)
-                except queue.Empty:
-                    job = None
-            if job is not None:
-                fn, args, fut = job
-                try:
-                    result = fn(*args)
-                except Exception as exc:
-                    log.exception("control job %s failed", getattr(fn, "__name__", fn))
-                    if fut is not None:
-                        fut.set_exception(exc)
-                else:
-                    if fut is not None:
-                        fut.set_result(result)
+                with contextlib.suppress(queue.Empty):  # _run_job itself never raises
+                    self._run_job(self._jobs.get(timeout=timeout))
+            else:
+                # the tick is due: first apply what already arrived (after a stall the
+                # deadman must see the frames that are waiting, not fire past them)
+                for _ in range(self._jobs.qsize()):
+                    try:
+                        self._run_job(self._jobs.get_nowait())
+                    except queue.Empty:
+                        break
             now = time.monotonic()
             if now >= next_tick:
                 try:
@@ -95,6 +90,20 @@ class ControlThread:
                 next_tick += self._period_s
                 if next_tick < now - self._period_s:  # fell behind: do not burst
                     next_tick = now + self._period_s
+
+    @staticmethod
+    def _run_job(job: tuple[Callable[..., Any], tuple[Any, ...],
+                            concurrent.futures.Future[Any] | None]) -> None:
+        fn, args, fut = job
+        try:
+            result = fn(*args)
+        except Exception as exc:
+            log.exception("control job %s failed", getattr(fn, "__name__", fn))
+            if fut is not None:
+                fut.set_exception(exc)
+        else:
+            if fut is not None:
+                fut.set_result(result)
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Finish the job in progress, then stop; queued jobs are dropped."""

@@ -146,7 +146,7 @@ class ServerCore:
         self.control.submit(self._connect, client)
 
     def receive_text(self, client: Client, text: str) -> None:
-        self.control.submit(self.handle_text, client, text)
+        self.control.submit(self.handle_text, client, text, time.monotonic_ns())
 
     def receive_bytes(self, client: Client, data: bytes) -> None:
         self.control.submit(self.handle_bytes, client, data)
@@ -205,8 +205,10 @@ class ServerCore:
 
     # --------------------------------------------------------------- uplink
 
-    def handle_text(self, client: Client, text: str) -> None:
-        """One text frame from ``client``; never raises."""
+    def handle_text(self, client: Client, text: str, received_ns: int | None = None) -> None:
+        """One text frame from ``client`` that arrived at ``received_ns``; never raises."""
+        if received_ns is None:
+            received_ns = time.monotonic_ns()
         limit = self.settings.streams.max_message_bytes
         if len(text) > limit or len(text.encode("utf-8")) > limit:
             self._error(client, "too_large", f"message larger than {limit} bytes")
@@ -220,7 +222,7 @@ class ServerCore:
                 self.teleop.release_all(f"invalid frame: {message}")
             return
         try:
-            self._dispatch(client, msg)
+            self._dispatch(client, msg, received_ns)
         except Exception as exc:  # a bug must not take the server down
             log.exception("handling %s from client %d failed", msg.type, client.id)
             self.teleop.release_all("server error")
@@ -230,15 +232,15 @@ class ServerCore:
         self._error(client, "binary_unsupported",
                     f"binary uplink is not part of schema {m.SCHEMA_VERSION}; send JSON text")
 
-    def _dispatch(self, client: Client, msg: object) -> None:
+    def _dispatch(self, client: Client, msg: object, received_ns: int) -> None:
         if isinstance(msg, m.Hello):
             self._hello(client, msg)
             return
-        if not client.greeted:
+        if not client.hello_ok:
             self._error(client, "hello_required", "send hello first")
             return
         if isinstance(msg, m.XRFrame):
-            self._xr_frame(client, msg)
+            self._xr_frame(client, msg, received_ns)
         elif isinstance(msg, m.Ping):
             self._reply(client, m.Pong(t_client_ms=msg.t_client_ms,
                                        t_server_ns=time.monotonic_ns()))
@@ -256,6 +258,7 @@ class ServerCore:
             self._to_loop(self._schedule_close, client, 4001)
             return
         client.label = msg.client
+        client.hello_ok = True
         reason = ""
         if not msg.want_control:
             reason = "watching by request"
@@ -284,14 +287,14 @@ class ServerCore:
         self.controller_id = client.id if client is not None else None
         self._event("control", {"controller_id": self.controller_id})
 
-    def _xr_frame(self, client: Client, msg: m.XRFrame) -> None:
+    def _xr_frame(self, client: Client, msg: m.XRFrame, received_ns: int) -> None:
         if client.id != self.controller_id:
             self._error(client, "not_controller", "watchers cannot drive the robot", msg.seq)
             return
         if client.last_seq is not None and msg.seq <= client.last_seq:
             return  # stale or duplicated frame
         client.last_seq = msg.seq
-        now = time.monotonic_ns()
+        now = received_ns  # the deadman and the speed limit see arrival times
         try:
             hands = {name: self._hand_sample(h) for name, h in msg.hands.items()}
         except ValueError as exc:
@@ -471,6 +474,9 @@ class ServerCore:
             )
             if self.rig.wrench_profile is not None:
                 self._wrench(arm, st.wrench_tcp, now_ns)
+            for feed in self.rig.feeds:
+                if feed.arm == arm:
+                    feed.observe_gripper(float(st.gripper_width_m), float(st.gripper_force_n))
         echo = None
         if self._echo is not None and self.controller_id is not None:
             seq, t_client_ms, recv_ns = self._echo

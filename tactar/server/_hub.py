@@ -42,6 +42,9 @@ class Client:
         self.has_token = has_token
         self.role: Role = "watch"
         self.greeted = False
+        """Loop side: the welcome is queued, streams may flow."""
+        self.hello_ok = False
+        """Control-thread side: a valid hello was handled."""
         self.label = ""
         self.last_seq: int | None = None
         self.close_code: int | None = None

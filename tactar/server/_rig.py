@@ -23,6 +23,7 @@ from tactar.errors import SourceDisconnected
 from tactar.robot import Robot
 from tactar.tactile._profile import SensorProfile
 from tactar.tactile._types import ArrowField, MarkerFrame
+from tactar.tactile.baseline import DisplayBaseline
 
 log = logging.getLogger("tactar.server")
 
@@ -67,9 +68,17 @@ class ArrowFeed(abc.ABC):
     @abc.abstractmethod
     def close(self) -> None: ...
 
+    def observe_gripper(self, width_m: float, force_n: float) -> None:  # noqa: B027
+        """The arm's measured gripper (for the display re-zero); optional."""
+
 
 class TactileFeed(ArrowFeed):
-    """A :class:`tactar.tactile.pipeline.TactilePipeline` as an arrow feed."""
+    """A :class:`tactar.tactile.pipeline.TactilePipeline` as an arrow feed.
+
+    The arrows are display arrows: when the gripper becomes stably closed the current flow
+    becomes the display baseline (cleared when it opens), as in the paper's TactAR, so
+    shear and twist stay readable under a firm grasp. Recorded flow stays raw.
+    """
 
     def __init__(self, profile: SensorProfile, source: FrameSource, *, name: str, arm: str,
                  realtime: bool = False) -> None:
@@ -81,6 +90,8 @@ class TactileFeed(ArrowFeed):
         self.rate_hz = float(profile.fps)
         self.marker_count = profile.markers.count if profile.markers is not None else 0
         self._publish: Publish | None = None
+        self._baseline = DisplayBaseline()
+        self._baseline_lock = threading.Lock()
         self.pipeline = TactilePipeline(
             profile, source, name=name, on_frame=self._on_frame, realtime=realtime
         )
@@ -91,8 +102,15 @@ class TactileFeed(ArrowFeed):
         publish = self._publish
         if publish is None or not frame.frame_valid:
             return
-        arrows = marker_arrows(self.profile, frame)
+        with self._baseline_lock:
+            self._baseline.observe_flow(frame.flow_px)
+            baseline = self._baseline.baseline_px
+        arrows = marker_arrows(self.profile, frame, baseline_px=baseline)
         publish(ArrowSample(frame.time_ns, frame.index, arrows, frame.marker_count))
+
+    def observe_gripper(self, width_m: float, force_n: float) -> None:
+        with self._baseline_lock:
+            self._baseline.observe_gripper(width_m, force_n)
 
     def start(self, publish: Publish) -> None:
         self._publish = publish

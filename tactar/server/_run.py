@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import threading
 import time
@@ -11,6 +12,7 @@ from types import TracebackType
 import uvicorn
 from fastapi import FastAPI
 
+from tactar.errors import ConfigError
 from tactar.server._app import create_app
 from tactar.server._core import ServerCore
 from tactar.server._rig import Rig
@@ -32,8 +34,32 @@ def _uvicorn_config(app: FastAPI, settings: ServeSettings, cert: CertificatePath
         ws_ping_interval=5.0,
         ws_ping_timeout=10.0,
         lifespan="on",
+        timeout_graceful_shutdown=3,  # a stalled client must not keep the server up
         access_log=False,
     )
+
+
+def listen_socket(settings: ServeSettings) -> socket.socket:
+    """The bound listening socket, with a bounded kernel send buffer.
+
+    Accepted connections inherit ``SO_SNDBUF`` (Linux): a slow client then backs up into
+    the server's one-per-stream slots, where stale frames are dropped, instead of seconds
+    of stale frames queued in the kernel.
+    """
+    family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, settings.streams.socket_send_buffer_bytes)
+    try:
+        sock.bind((settings.host, settings.port))
+    except OSError as exc:
+        sock.close()
+        raise ConfigError(
+            f"cannot listen on {settings.host}:{settings.port} ({exc.strerror}); "
+            "choose another --port or stop the other server"
+        ) from exc
+    sock.set_inheritable(True)
+    return sock
 
 
 def serve(settings: ServeSettings, *, rig: Rig | None = None,
@@ -51,7 +77,12 @@ def serve(settings: ServeSettings, *, rig: Rig | None = None,
                 on_ready(app.state.token, cert)
 
         server.startup = startup  # type: ignore[method-assign]
-    server.run()
+    sock = listen_socket(settings)
+    try:
+        with contextlib.suppress(KeyboardInterrupt):  # uvicorn re-raises Ctrl-C after shutdown
+            server.run(sockets=[sock])
+    finally:
+        sock.close()
 
 
 class ServerThread:
@@ -69,9 +100,7 @@ class ServerThread:
         )
         self.app = create_app(settings, rig=rig)
         self.token: str = self.app.state.token
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._sock.bind((settings.host, settings.port))
+        self._sock = listen_socket(settings)
         self.port: int = self._sock.getsockname()[1]
         self._server = uvicorn.Server(_uvicorn_config(self.app, settings, self.cert))
         self._server.install_signal_handlers = lambda: None  # type: ignore[method-assign]

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import math
 import multiprocessing as mp
 import os
@@ -117,6 +118,7 @@ def _server_process(conn: Any, opts: dict[str, Any]) -> None:
 
     if opts.get("switch_interval_s"):
         sys.setswitchinterval(opts["switch_interval_s"])
+    logging.getLogger("tactar").setLevel(logging.ERROR)  # the figures say what happened
     from tactar.server._rig import CameraFeed, Rig, TactileFeed
     from tactar.server._run import ServerThread
     from tactar.server._settings import ServeSettings
@@ -371,6 +373,7 @@ def run_server_benchmark(
     }
     figures["load"] = {k: v for k, v in opts.items() if k != "calibration_dir"}
     figures["cpu_count"] = os.cpu_count()
+    figures["loadavg_1min"] = round(os.getloadavg()[0], 2)  # other work on the machine
     return figures
 
 

@@ -18,12 +18,12 @@ import os
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"  # must happen before mujoco is first imported
 
-from tactar.sim._camera import SimCamera  # noqa: E402
-from tactar.sim._robot import SimRobot  # noqa: E402
-from tactar.sim._run import SimRunConfig, SimRunResult, run_sim  # noqa: E402
-from tactar.sim._safety import SafetyLimits, Workspace  # noqa: E402
-from tactar.sim._scene import BIMANUAL, SINGLE_ARM, ArmMount, SceneSpec, build_model, scene_xml  # noqa: E402
-from tactar.sim._tactile import SimTactileSensor, SimTactileSource, TactileSample  # noqa: E402
+from tactar.sim._camera import SimCamera
+from tactar.sim._robot import SimRobot
+from tactar.sim._run import SimRunConfig, SimRunResult, run_sim
+from tactar.sim._safety import SafetyLimits, Workspace
+from tactar.sim._scene import BIMANUAL, SINGLE_ARM, ArmMount, SceneSpec, build_model, scene_xml
+from tactar.sim._tactile import SimTactileSensor, SimTactileSource, TactileSample
 
 __all__ = [
     "BIMANUAL",

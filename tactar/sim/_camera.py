@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 
 import mujoco
@@ -10,6 +11,8 @@ import numpy as np
 from tactar.camera import Frame, FrameSource
 from tactar.sim._robot import SimRobot
 
+log = logging.getLogger("tactar.sim")
+
 
 class SimCamera(FrameSource):
     """Offscreen renders of a MuJoCo camera at ``fps`` simulated frames per second.
@@ -17,7 +20,9 @@ class SimCamera(FrameSource):
     Frames are rendered by whoever advances the simulation (``step()`` or the real-time
     thread), so their ``time_ns`` is the simulated capture time. :meth:`read` returns the
     newest frame not returned yet; it waits up to ``timeout_s`` while the robot runs in real
-    time, and renders on the spot in synchronous mode. Needs an OpenGL backend:
+    time, and renders on the spot in synchronous mode. An OpenGL context belongs to the
+    thread that created it: open cameras before :meth:`SimRobot.start` (they then render on
+    the real-time thread and are freed there when it stops). Needs an OpenGL backend:
     ``MUJOCO_GL=egl`` (GPU or Mesa) or ``MUJOCO_GL=osmesa`` headless.
 
     Args:
@@ -48,6 +53,9 @@ class SimCamera(FrameSource):
         self._period_ns = round(1e9 / fps)
         self._timeout_s = timeout_s
         self._renderer: mujoco.Renderer | None = None
+        self._owner = threading.get_ident()  # the thread whose GL context renders
+        self._release_requested = False
+        self._thread_warned = False
         self._next_ns = 0
         self._latest: Frame | None = None
         self._returned = -1
@@ -69,8 +77,16 @@ class SimCamera(FrameSource):
     def close(self) -> None:
         if not self._open:
             return
+        if self._renderer is not None and self._owner != threading.get_ident():
+            # the GL context is bound to the real-time thread: free it there
+            with self._cond:
+                self._release_requested = True
+                self._cond.wait_for(lambda: self._renderer is None, timeout=2.0)
         self._open = False
         self._robot.remove_tick_callback(self._on_tick)
+        self._release()
+
+    def _release(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
@@ -94,6 +110,12 @@ class SimCamera(FrameSource):
             return frame
 
     def _on_tick(self, robot: SimRobot) -> None:
+        if self._release_requested:
+            with self._cond:
+                self._release()
+                self._release_requested = False
+                self._cond.notify_all()
+            return
         if robot.time_ns >= self._next_ns:
             self._next_ns += self._period_ns
             if self._next_ns <= robot.time_ns:  # far behind: skip instead of bursting
@@ -103,9 +125,27 @@ class SimCamera(FrameSource):
                 self._cond.notify_all()
 
     def _render_now(self) -> None:
+        if self._renderer is not None and self._owner != threading.get_ident():
+            if not self._thread_warned:  # its GL context is bound to another thread
+                self._thread_warned = True
+                log.error(
+                    "camera %s was first rendered on another thread and cannot render on "
+                    "this one; open cameras before SimRobot.start() or reopen them",
+                    self.name,
+                )
+            return
         if self._renderer is None:
             h, w = self._size
-            self._renderer = mujoco.Renderer(self._robot.model, h, w)
+            try:
+                self._renderer = mujoco.Renderer(self._robot.model, h, w)
+                self._owner = threading.get_ident()
+                if self._robot.running and threading.current_thread().name == "tactar-sim":
+                    self._robot.add_thread_exit_callback(self._release)
+            except Exception as exc:  # no usable OpenGL backend
+                raise RuntimeError(
+                    f"cannot render camera {self.name}: {exc}. Headless, set MUJOCO_GL=egl "
+                    "(or MUJOCO_GL=osmesa) before mujoco is first imported"
+                ) from exc
         self._renderer.update_scene(self._robot.data, self.name)
         rgb = self._renderer.render()
         bgr = np.ascontiguousarray(rgb[:, :, ::-1])

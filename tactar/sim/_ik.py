@@ -8,6 +8,8 @@ arm under Cartesian impedance control.
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
@@ -22,8 +24,10 @@ def rotation_error(R_target: Array, R: Array) -> Array:
     R_err = R_target @ R.T
     cos = np.clip((np.trace(R_err) - 1.0) / 2.0, -1.0, 1.0)
     angle = float(np.arccos(cos))
-    axis = np.array([R_err[2, 1] - R_err[1, 2], R_err[0, 2] - R_err[2, 0], R_err[1, 0] - R_err[0, 1]])
-    s = np.linalg.norm(axis)
+    axis = np.array(
+        [R_err[2, 1] - R_err[1, 2], R_err[0, 2] - R_err[2, 0], R_err[1, 0] - R_err[0, 1]]
+    )
+    s = math.sqrt(float(axis @ axis))
     if angle < 1e-9:
         return np.zeros(3)
     if s < 1e-9:  # 180 degrees: axis from the symmetric part
@@ -55,18 +59,24 @@ class ArmIK:
         self._half_span = (self.q_max - self.q_min) / 2
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
+        self._J = np.zeros((6, 7))
 
     def fk(self, q: Array) -> tuple[Array, Array]:
         """TCP position (3,) and rotation (3, 3) in world at joint positions ``q`` (7,)."""
         self._d.qpos[self.qpos_adr] = q
         mujoco.mj_kinematics(self._m, self._d)
-        return self._d.site_xpos[self.site_id].copy(), self._d.site_xmat[self.site_id].reshape(3, 3).copy()
+        return self._d.site_xpos[self.site_id].copy(), self._d.site_xmat[self.site_id].reshape(
+            3, 3
+        ).copy()
 
     def jacobian(self) -> Array:
         """(6, 7) [linear; angular] Jacobian at the last :meth:`fk` configuration."""
         mujoco.mj_comPos(self._m, self._d)
         mujoco.mj_jacSite(self._m, self._d, self._jacp, self._jacr, self.site_id)
-        return np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
+        J = self._J
+        J[:3] = self._jacp[:, self.dof_adr]
+        J[3:] = self._jacr[:, self.dof_adr]
+        return J.copy()
 
     def step(
         self,
@@ -89,7 +99,7 @@ class ArmIK:
         JJt[np.diag_indices(6)] += self.damping**2
         # secondary task: stay near the rest posture and away from the joint limits,
         # projected into the null space: dq = J+ err + (I - J+ J) null
-        limit_push = -((q - self._centre) / self._half_span) ** 9
+        limit_push = -(((q - self._centre) / self._half_span) ** 9)
         null = null_gain * (q_rest - q) + 0.2 * limit_push
         sol = np.linalg.solve(JJt, np.column_stack([err, J @ null]))
         dq = J.T @ (sol[:, 0] - sol[:, 1]) + null
@@ -99,18 +109,24 @@ class ArmIK:
         q_next = np.clip(q + dq, self.q_min, self.q_max)
         if max_tcp_step_m is not None:
             for _ in range(4):
-                moved = float(np.linalg.norm(self.fk(q_next)[0] - pos))
+                step = self.fk(q_next)[0] - pos
+                moved = math.sqrt(float(step @ step))
                 if moved <= max_tcp_step_m * 1.02:
                     break
                 q_next = q + (q_next - q) * (max_tcp_step_m / moved)
         return q_next
 
-    def solve(self, q0: Array, pos_target: Array, R_target: Array, *, iterations: int = 300) -> Array:
+    def solve(
+        self, q0: Array, pos_target: Array, R_target: Array, *, iterations: int = 300
+    ) -> Array:
         """Iterate :meth:`step` to convergence (used to place an arm at reset)."""
         q = np.asarray(q0, dtype=np.float64).copy()
         for _ in range(iterations):
             q = self.step(q, pos_target, R_target, dq_max=np.full(7, 0.2))
             pos, R = self.fk(q)
-            if np.linalg.norm(pos - pos_target) < 1e-5 and np.linalg.norm(rotation_error(R_target, R)) < 1e-4:
+            if (
+                np.linalg.norm(pos - pos_target) < 1e-5
+                and np.linalg.norm(rotation_error(R_target, R)) < 1e-4
+            ):
                 break
         return q

@@ -148,13 +148,24 @@ def _finger(prefix: str, side: str, sign: int, pad: PadSpec) -> str:
     )
 
 
-def arm_body_xml(prefix: str, base_pos: tuple[float, float, float], base_yaw_rad: float) -> str:
-    """Worldbody fragment: base, 7 links, flange, hand, two fingers with pads, TCP site."""
+def arm_body_xml(
+    prefix: str,
+    base_pos: tuple[float, float, float],
+    base_yaw_rad: float,
+    *,
+    contype: int = 2,
+    conaffinity: int = 1,
+) -> str:
+    """Worldbody fragment: base, 7 links, flange, hand, two fingers with pads, TCP site.
+
+    ``contype`` / ``conaffinity`` go on every geom of the arm: one bit per arm, so arms
+    collide with the world (bit 0) and with each other, but not with themselves.
+    """
     pad_a, pad_b = pad_specs()
     links_open, links_close = _link_bodies(prefix)
     yaw_quat = (math.cos(base_yaw_rad / 2), 0.0, 0.0, math.sin(base_yaw_rad / 2))
     hand_quat = (math.cos(-math.pi / 8), 0.0, 0.0, math.sin(-math.pi / 8))  # -45 deg about z
-    return (
+    xml = (
         f'<body name="{prefix}base" pos="{_f(base_pos)}" quat="{_f(yaw_quat)}">'
         f'<geom class="arm" type="cylinder" size="0.07 0.07" pos="0 0 0.07"/>'
         f"{links_open}"
@@ -168,6 +179,7 @@ def arm_body_xml(prefix: str, base_pos: tuple[float, float, float], base_yaw_rad
         f"{_finger(prefix, 'a', -1, pad_a)}{_finger(prefix, 'b', 1, pad_b)}"
         f"</body>{links_close}</body>"
     )
+    return xml.replace("<geom ", f'<geom contype="{contype}" conaffinity="{conaffinity}" ')
 
 
 def arm_actuator_xml(prefix: str) -> str:
@@ -201,9 +213,7 @@ def arm_contact_xml(prefix: str) -> str:
     pairs = [("base", "link1"), ("hand", "finger_a"), ("hand", "finger_b")]
     pairs += [(f"link{i}", f"link{i + 1}") for i in range(1, 7)]
     pairs += [("link7", "hand"), ("link6", "hand"), ("finger_a", "finger_b")]
-    return "".join(
-        f'<exclude body1="{prefix}{a}" body2="{prefix}{b}"/>' for a, b in pairs
-    )
+    return "".join(f'<exclude body1="{prefix}{a}" body2="{prefix}{b}"/>' for a, b in pairs)
 
 
 def arm_sensor_xml(prefix: str) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -12,7 +13,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from tactar.geometry import Transform, matrix_to_quat, quat_to_matrix
+from tactar.geometry import Transform, quat_to_matrix
 from tactar.robot import ArmState, GripperCommand, Robot
 from tactar.sim import _panda
 from tactar.sim._ik import ArmIK, rotation_error
@@ -25,6 +26,12 @@ Array = NDArray[np.float64]
 TickCallback = Callable[["SimRobot"], None]
 
 GRIPPER_SPEED_M_S = 0.1
+
+
+def _norm(v: Array) -> float:
+    return math.sqrt(float(v @ v))
+
+
 MAX_JOINT_LAG_RAD = 0.15  # commanded joints stay this close to the measured ones (no windup)
 
 
@@ -46,9 +53,9 @@ class _Arm:
     workspace: Workspace
     q_cmd: Array = field(default_factory=lambda: np.zeros(7))
     target: Transform | None = None
-    target_R: Array = field(default_factory=lambda: np.eye(3))
+    target_rot: Array = field(default_factory=lambda: np.eye(3))
     sp_pos: Array = field(default_factory=lambda: np.zeros(3))
-    sp_R: Array = field(default_factory=lambda: np.eye(3))
+    sp_rot: Array = field(default_factory=lambda: np.eye(3))
     sp_vel: Array = field(default_factory=lambda: np.zeros(3))
     holding: bool = True
     grip_width_cmd: float = 2 * _panda.FINGER_MAX_M
@@ -86,7 +93,7 @@ class SimRobot(Robot):
         self,
         scene: SceneSpec | None = None,
         *,
-        control_hz: float = 250.0,
+        control_hz: float = 125.0,
         limits: SafetyLimits | None = None,
         wrench_noise_n: float = 0.0,
         target_smoothing_s: float = 0.03,
@@ -103,8 +110,11 @@ class SimRobot(Robot):
         self.lock = threading.RLock()
         self._rng = np.random.default_rng(seed)
         self._wrench_noise_n = wrench_noise_n
-        self._arms = {m.name: self._make_arm(m.name, np.asarray(m.base_pos)) for m in self.scene.arms}
+        self._arms = {
+            m.name: self._make_arm(m.name, np.asarray(m.base_pos)) for m in self.scene.arms
+        }
         self._callbacks: list[TickCallback] = []
+        self._thread_exit_callbacks: list[Callable[[], None]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._connected = False
@@ -234,7 +244,7 @@ class SimRobot(Robot):
                     self._hold(a)
                 return None
             a.target = accepted
-            a.target_R = quat_to_matrix(accepted.quat_wxyz)
+            a.target_rot = quat_to_matrix(accepted.quat_wxyz)
             a.holding = False
             return accepted
 
@@ -267,7 +277,11 @@ class SimRobot(Robot):
         or by ``ticks`` control ticks (default one)."""
         if self._thread is not None:
             raise RuntimeError("SimRobot is running in real time; step() is for synchronous use")
-        n = ticks if ticks is not None else (1 if seconds is None else round(seconds / self.control_dt_s))
+        n = (
+            ticks
+            if ticks is not None
+            else (1 if seconds is None else round(seconds / self.control_dt_s))
+        )
         for _ in range(max(0, n)):
             with self.lock:
                 self._tick()
@@ -295,7 +309,20 @@ class SimRobot(Robot):
     def running(self) -> bool:
         return self._thread is not None
 
+    def add_thread_exit_callback(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` on the real-time thread just before it ends (to free
+        resources bound to that thread, such as a camera's OpenGL context)."""
+        self._thread_exit_callbacks.append(callback)
+
     def _run(self) -> None:
+        try:
+            self._run_loop()
+        finally:
+            callbacks, self._thread_exit_callbacks = self._thread_exit_callbacks, []
+            for cb in callbacks:
+                cb()
+
+    def _run_loop(self) -> None:
         t_wall0 = time.perf_counter()
         t_sim0 = self.data.time
         while not self._stop.is_set():
@@ -315,7 +342,9 @@ class SimRobot(Robot):
         try:
             return self._arms[name]
         except KeyError:
-            raise KeyError(f"unknown arm {name!r}; this robot has {', '.join(self._arms)}") from None
+            raise KeyError(
+                f"unknown arm {name!r}; this robot has {', '.join(self._arms)}"
+            ) from None
 
     def arm_handles(self, name: str) -> _Arm:
         """Model indices of an arm (for tasks and sensors inside tactar.sim)."""
@@ -331,15 +360,16 @@ class SimRobot(Robot):
 
     def _measured_tcp(self, a: _Arm) -> Transform:
         d = self.data
-        R = d.site_xmat[a.tcp_site].reshape(3, 3)
-        return Transform(position=d.site_xpos[a.tcp_site].copy(), quat_wxyz=matrix_to_quat(R))
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, d.site_xmat[a.tcp_site])
+        return Transform(position=d.site_xpos[a.tcp_site].copy(), quat_wxyz=quat)
 
     def _hold(self, a: _Arm) -> None:
         d = self.data
         a.target = None
         a.holding = True
         a.q_cmd = d.qpos[a.ik.qpos_adr].copy()
-        a.sp_pos, a.sp_R = a.ik.fk(a.q_cmd)
+        a.sp_pos, a.sp_rot = a.ik.fk(a.q_cmd)
         a.sp_vel = np.zeros(3)
 
     def _model_set_force_limit(self, a: _Arm, force_n: float) -> None:
@@ -354,29 +384,29 @@ class SimRobot(Robot):
         lim = self.limits
         alpha = min(1.0, dt / self.target_smoothing_s) if self.target_smoothing_s > 0 else 1.0
         d = a.target.position - a.sp_pos
-        dist = float(np.linalg.norm(d))
+        dist = _norm(d)
         # speed: smoothing, the speed cap, and braking in time (v <= sqrt(2 a d))
         speed = min(alpha * dist / dt, lim.max_speed_m_s, np.sqrt(2.0 * lim.max_accel_m_s2 * dist))
         v_des = d * (speed / dist) if dist > 1e-12 else np.zeros(3)
         dv = v_des - a.sp_vel
-        dv_n = float(np.linalg.norm(dv))
+        dv_n = _norm(dv)
         if dv_n > lim.max_accel_m_s2 * dt:
             dv *= lim.max_accel_m_s2 * dt / dv_n
         a.sp_vel = a.sp_vel + dv
         step = a.sp_vel * dt
-        if float(np.linalg.norm(step)) >= dist:  # never overshoot the target
+        if _norm(step) >= dist:  # never overshoot the target
             a.sp_pos, a.sp_vel = a.target.position.copy(), np.zeros(3)
         else:
             a.sp_pos = a.sp_pos + step
-        R_t = a.target_R
-        rv = alpha * rotation_error(R_t, a.sp_R)
-        ang = float(np.linalg.norm(rv))
+        R_t = a.target_rot
+        rv = alpha * rotation_error(R_t, a.sp_rot)
+        ang = _norm(rv)
         if ang < 1e-12:
             return
         step = min(ang, self.limits.max_angular_speed_rad_s * dt)
         axis = rv / ang
         K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        a.sp_R = (np.eye(3) + np.sin(step) * K + (1 - np.cos(step)) * (K @ K)) @ a.sp_R
+        a.sp_rot = (np.eye(3) + np.sin(step) * K + (1 - np.cos(step)) * (K @ K)) @ a.sp_rot
 
     def _tick(self) -> None:
         m, d = self.model, self.data
@@ -393,7 +423,7 @@ class SimRobot(Robot):
             q_new = a.ik.step(
                 a.q_cmd,
                 a.sp_pos,
-                a.sp_R,
+                a.sp_rot,
                 dq_max=_panda.QD_MAX * 0.9 * dt,
                 max_tcp_step_m=self.limits.max_speed_m_s * dt,
             )
@@ -408,10 +438,8 @@ class SimRobot(Robot):
         qpos, qvel, t = d.qpos.copy(), d.qvel.copy(), d.time
         bad_before = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
         mujoco.mj_step(m, d, self.substeps)
-        if (
-            d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number != bad_before
-            or not np.all(np.isfinite(d.qpos))
-            or not np.all(np.isfinite(d.qvel))
+        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number != bad_before or not math.isfinite(
+            float(d.qpos.sum() + d.qvel.sum())
         ):
             self._recover(qpos, qvel, t)
         for a in self._arms.values():

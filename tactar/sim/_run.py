@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -49,7 +50,11 @@ class SimRunConfig:
 
 @dataclass
 class SimRunResult:
-    """Summary of an episode (``to_dict()`` is the ``--json`` line)."""
+    """Summary of an episode (``to_dict()`` is the ``--json`` line).
+
+    ``real_time_factor`` is simulated / wall-clock seconds; ``cpu_real_time_factor`` is
+    simulated / process CPU seconds (what one free core would give on a shared machine).
+    """
 
     task: str
     variation: str
@@ -58,6 +63,7 @@ class SimRunResult:
     sim_seconds: float
     wall_seconds: float
     real_time_factor: float
+    cpu_real_time_factor: float
     score: float
     max_contact_force_n: float
     max_tool_contact_force_n: float
@@ -75,7 +81,9 @@ class SimRunResult:
 def run_sim(config: SimRunConfig) -> SimRunResult:
     """Build the task's scene, run it for ``config.seconds`` and score it."""
     if config.variation not in VARIATIONS:
-        raise ConfigError(f"unknown variation {config.variation!r}; use one of {', '.join(VARIATIONS)}")
+        raise ConfigError(
+            f"unknown variation {config.variation!r}; use one of {', '.join(VARIATIONS)}"
+        )
     if config.seconds is not None and not (np.isfinite(config.seconds) and config.seconds > 0):
         raise ConfigError(f"--seconds must be a positive number, got {config.seconds}")
     options = {"cup": config.cup} if config.task == "lift" else {}
@@ -90,7 +98,10 @@ def run_sim(config: SimRunConfig) -> SimRunResult:
             for arm in robot.arm_names:
                 for k, side in enumerate("ab"):
                     s = SimTactileSensor(
-                        robot, arm, side, render_images=config.tactile_images,
+                        robot,
+                        arm,
+                        side,
+                        render_images=config.tactile_images,
                         seed=config.seed * 16 + k,
                     )
                     s.attach()
@@ -125,8 +136,11 @@ def _run_loop(
     every = max(1, round(1.0 / (EXPERT_HZ * robot.control_dt_s)))
     expert = task.expert(robot) if config.scripted else None
     max_force = 0.0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
+    t_first = 0.0
     for k in range(n_ticks):
+        if k == 1:  # the first tick creates the renderers' GL contexts: not steady state
+            t0, c0, t_first = time.perf_counter(), time.process_time(), robot.time_s
         if expert is not None and k % every == 0:
             try:
                 next(expert)
@@ -134,9 +148,12 @@ def _run_loop(
                 expert = None
         robot.step()
         for arm in robot.arm_names:
-            f = float(np.linalg.norm(robot.arm_handles(arm).wrench[:3]))
+            w = robot.arm_handles(arm).wrench
+            f = math.sqrt(float(w[:3] @ w[:3]))
             max_force = max(max_force, f)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
+    timed_s = robot.time_s - t_first
     return SimRunResult(
         task=task.name,
         variation=config.variation,
@@ -144,7 +161,8 @@ def _run_loop(
         scripted=config.scripted,
         sim_seconds=round(robot.time_s, 4),
         wall_seconds=round(wall, 4),
-        real_time_factor=round(robot.time_s / max(wall, 1e-9), 3),
+        real_time_factor=round(timed_s / max(wall, 1e-9), 3),
+        cpu_real_time_factor=round(timed_s / max(cpu, 1e-9), 3),
         score=float(task.score()),
         max_contact_force_n=round(max_force, 3),
         max_tool_contact_force_n=round(task.max_contact_force_n, 3),

@@ -35,6 +35,8 @@ class SceneSpec:
         contact: MJCF inside ``<contact>``.
         sensor: MJCF inside ``<sensor>``.
         external_camera: add the front camera of the bimanual setup.
+        noslip_iterations: MuJoCo's no-slip solver passes (removes the slow creep of soft
+            contacts under a sustained load, e.g. a long clamp; costs time). 0 = off.
     """
 
     arms: tuple[ArmMount, ...] = SINGLE_ARM
@@ -43,6 +45,7 @@ class SceneSpec:
     contact: str = ""
     sensor: str = ""
     external_camera: bool = False
+    noslip_iterations: int = 0
 
 
 _DEFAULTS = """
@@ -59,7 +62,7 @@ _DEFAULTS = """
       friction="1.2 0.02 0.002" solref="0.01 1" solimp="0.9 0.98 0.002"/>
   </default>
   <default class="object">
-    <geom contype="1" conaffinity="3" condim="4" friction="1 0.02 0.002"/>
+    <geom contype="1" conaffinity="7" condim="4" friction="1 0.02 0.002"/>
   </default>
 </default>
 """
@@ -67,14 +70,23 @@ _DEFAULTS = """
 
 def scene_xml(spec: SceneSpec) -> str:
     """The complete MJCF document of a scene."""
+    bits = [2 << i for i in range(len(spec.arms))]  # bit 0 is the world and the objects
     worldbody = "".join(
-        _panda.arm_body_xml(f"{m.name}/", m.base_pos, m.base_yaw_rad) for m in spec.arms
+        _panda.arm_body_xml(
+            f"{m.name}/",
+            m.base_pos,
+            m.base_yaw_rad,
+            contype=bits[i],
+            conaffinity=1 | (sum(bits) - bits[i]),
+        )
+        for i, m in enumerate(spec.arms)
     )
     actuator = "".join(_panda.arm_actuator_xml(f"{m.name}/") for m in spec.arms)
     tendon = "".join(_panda.arm_tendon_xml(f"{m.name}/") for m in spec.arms)
     equality = "".join(_panda.arm_equality_xml(f"{m.name}/") for m in spec.arms)
     contact = "".join(_panda.arm_contact_xml(f"{m.name}/") for m in spec.arms)
     sensor = "".join(_panda.arm_sensor_xml(f"{m.name}/") for m in spec.arms)
+    noslip = f' noslip_iterations="{spec.noslip_iterations}"' if spec.noslip_iterations else ""
     camera = (
         '<camera name="external" pos="1.45 0 0.55" xyaxes="0 1 0 -0.35 0 0.94" fovy="55"/>'
         if spec.external_camera
@@ -82,7 +94,7 @@ def scene_xml(spec: SceneSpec) -> str:
     )
     return f"""<mujoco model="tactar_scene">
 <compiler angle="radian" autolimits="true"/>
-<option timestep="{PHYSICS_DT_S}" integrator="implicitfast" cone="elliptic" impratio="5"/>
+<option timestep="{PHYSICS_DT_S}" integrator="implicitfast" cone="elliptic" impratio="5"{noslip}/>
 <visual><global offwidth="640" offheight="480"/><quality shadowsize="0"/></visual>
 <asset>
   <texture name="grid" type="2d" builtin="checker" width="128" height="128"
@@ -95,9 +107,9 @@ def scene_xml(spec: SceneSpec) -> str:
   <light pos="0.4 0 2.0" dir="0 0 -1" directional="true" diffuse="0.7 0.7 0.7"/>
   <light pos="1.2 0.8 1.2" dir="-0.6 -0.5 -0.6" diffuse="0.3 0.3 0.3"/>
   <geom name="floor" type="plane" size="3 3 0.1" pos="0 0 -0.75" material="grid"
-    contype="1" conaffinity="3"/>
+    contype="1" conaffinity="7"/>
   <geom name="table" type="box" size="0.55 0.75 0.02" pos="0.35 0 -0.02" material="table"
-    contype="1" conaffinity="3"/>
+    contype="1" conaffinity="7"/>
   {camera}
   {worldbody}
   {spec.worldbody}

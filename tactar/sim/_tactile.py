@@ -9,9 +9,13 @@ towards the other finger); it moves with its finger, so it equals the profile's
 
 Contact model (all per pad, from every MuJoCo contact between the pad geom and anything):
 
-* the contact region is the gel-frame bounding box of the contact points (+1 mm), covered
-  by a grid of patches 3 mm apart (one patch for a point contact);
-* indentation depth = total normal force / ``normal_n_per_mm`` (clipped to 1.5 mm);
+* the contact region is the gel-frame bounding box of the contact points (+0.5 mm);
+* indentation depth = total normal force / ``normal_n_per_mm`` (clipped to 1.5 mm); it
+  dilates the gel around the region: the FOTS dilation kernel applied to the offset from
+  the nearest point of the region (markers under a flat object stay, those at its edges
+  move out; a point contact is exactly the point model);
+* shear and twist act through a grid of patches 3 mm apart covering the region (one
+  patch for a point contact);
 * shear = total tangential force on the gel / ``shear_n_per_mm`` (MuJoCo's friction cone
   already clips it: sticking contacts shear the gel elastically, sliding ones saturate at
   mu * F_n, i.e. stick/slip), clipped to 2 mm;
@@ -56,17 +60,22 @@ GEL_STIFFNESS = {
 
 @dataclass(frozen=True)
 class _Patches:
-    """Contact patches as arrays (the field model's fast path): K patches."""
+    """Contact patches as arrays (the field model's fast path): K patches, plus the contact
+    region (gel-frame rectangle, mm) and its indentation depth for the dilation."""
 
     center_mm: NDArray[np.float64]  # (K, 2)
     depth_mm: NDArray[np.float64]  # (K,)
     shear_mm: NDArray[np.float64]  # (K, 2)
     twist_rad: NDArray[np.float64]  # (K,)
+    region_lo_mm: NDArray[np.float64]  # (2,)
+    region_hi_mm: NDArray[np.float64]  # (2,)
+    region_depth_mm: float = 0.0
 
     def as_kwargs(self) -> dict[str, NDArray[np.float64]]:
+        """Shear and twist patches for the field model (their dilation is done per region)."""
         return {
             "center_mm": self.center_mm,
-            "depth_mm": self.depth_mm,
+            "depth_mm": np.zeros_like(self.depth_mm),
             "shear_mm": self.shear_mm,
             "twist_rad": self.twist_rad,
         }
@@ -76,14 +85,21 @@ def _to_contacts(p: _Patches | None) -> list[Contact]:
     if p is None:
         return []
     return [
-        Contact(tuple(p.center_mm[i]), float(p.depth_mm[i]), tuple(p.shear_mm[i]), float(p.twist_rad[i]))
+        Contact(
+            tuple(p.center_mm[i]), float(p.depth_mm[i]), tuple(p.shear_mm[i]), float(p.twist_rad[i])
+        )
         for i in range(p.depth_mm.shape[0])
     ]
 
 
+def _region(p: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Contact region of contact points ``p`` (M, 2) mm: their bounding box, +0.5 mm."""
+    return p.min(axis=0) - 0.5, p.max(axis=0) + 0.5
+
+
 def _patch_grid(p: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Patch centres covering the bounding box of contact points ``p`` (M, 2) mm (+1 mm)."""
-    lo, hi = p.min(axis=0) - 1.0, p.max(axis=0) + 1.0
+    """Patch centres covering the contact region of points ``p`` (M, 2) mm."""
+    lo, hi = _region(p)
     if np.all(hi - lo < PATCH_PITCH_MM * 1.5):
         return ((lo + hi) / 2)[None, :]
     xs = np.arange(lo[0], hi[0] + 1e-9, PATCH_PITCH_MM)
@@ -169,6 +185,7 @@ class SimTactileSensor:
         )
         self.reference_px = reference_grid(self.profile)
         self.stretch_dots = stretch_dots
+        self._reference_mm = self.model.to_gel_mm(self.reference_px)
         self._site = robot.model.site(f"{arm}/gel_{side}").id
         self._geom = robot.model.geom(f"{arm}/pad_{side}").id
         self._period_ns = round(1e9 / self.profile.fps)
@@ -215,31 +232,32 @@ class SimTactileSensor:
 
     def _patches(self) -> tuple[_Patches | None, float]:
         m, d = self.robot.model, self.robot.data
+        if d.ncon == 0:
+            return None, 0.0
+        geoms = d.contact.geom.reshape(-1, 2)
+        rows = np.flatnonzero((geoms == self._geom).any(axis=1))
+        if rows.size == 0:
+            return None, 0.0
         R = d.site_xmat[self._site].reshape(3, 3)
         origin = d.site_xpos[self._site]
-        pts, fn, ft, tn = [], [], [], []
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if c.geom1 != self._geom and c.geom2 != self._geom:
-                continue
-            mujoco.mj_contactForce(m, d, i, self._f6)
-            frame = c.frame.reshape(3, 3)
-            sign = 1.0 if c.geom2 == self._geom else -1.0  # force on the pad
-            f_gel = R.T @ (sign * (frame.T @ self._f6[:3]))
-            tau_gel = R.T @ (sign * (frame.T @ self._f6[3:]))
-            pts.append(R.T @ (c.pos - origin))
-            fn.append(max(0.0, -f_gel[2]))  # pressing into the gel is along -z_gel
-            ft.append(f_gel[:2])
-            tn.append(float(tau_gel[2]))
-        if not pts:
-            return None, 0.0
-        p = np.array(pts)[:, :2] * 1e3  # mm
-        fn_a = np.array(fn)
+        f6 = np.empty((rows.size, 6))
+        for k, i in enumerate(rows):
+            mujoco.mj_contactForce(m, d, int(i), f6[k])
+        frames = d.contact.frame.reshape(-1, 3, 3)[rows]  # rows: normal, t1, t2 (world)
+        sign = np.where(geoms[rows, 1] == self._geom, 1.0, -1.0)  # force on the pad
+        f_gel = sign[:, None] * np.einsum("kj,kji,il->kl", f6[:, :3], frames, R)
+        tau_z = sign * np.einsum("kj,kji,i->k", f6[:, 3:], frames, R[:, 2])
+        pts = (d.contact.pos.reshape(-1, 3)[rows] - origin) @ R
+        fn = np.maximum(0.0, -f_gel[:, 2])  # pressing into the gel is along -z_gel
+        ft = f_gel[:, :2]
+        tn = tau_z
+        p = pts[:, :2] * 1e3  # mm
+        fn_a = fn
         total_n = float(fn_a.sum())
         if total_n < 1e-3:
             return None, total_n
         cop = (p * fn_a[:, None]).sum(axis=0) / total_n
-        ft_a = np.array(ft)
+        ft_a = ft
         r = p - cop
         torque = float(np.sum(r[:, 0] * ft_a[:, 1] - r[:, 1] * ft_a[:, 0]) * 1e-3 + np.sum(tn))
         k = self.stiffness
@@ -249,7 +267,8 @@ class SimTactileSensor:
         if norm > MAX_SHEAR_MM:
             shear *= MAX_SHEAR_MM / norm
         twist = torque / k.twist_nm_per_rad
-        return self._normalised(_patch_grid(p), cop, depth, shear, twist), total_n
+        patches = self._normalised(_patch_grid(p), cop, depth, shear, twist, _region(p))
+        return patches, total_n
 
     def _normalised(
         self,
@@ -258,6 +277,7 @@ class SimTactileSensor:
         depth: float,
         shear: NDArray[np.float64],
         twist: float,
+        region: tuple[NDArray[np.float64], NDArray[np.float64]],
     ) -> _Patches:
         r2 = np.sum((centres - cop) ** 2, axis=1)
         m = self.model
@@ -270,7 +290,20 @@ class SimTactileSensor:
             depth_mm=np.full(k, depth / n_d),
             shear_mm=np.tile(shear / n_s, (k, 1)),
             twist_rad=np.full(k, twist / n_t),
+            region_lo_mm=region[0],
+            region_hi_mm=region[1],
+            region_depth_mm=depth,
         )
+
+    def _dilation_px(self, p: _Patches) -> NDArray[np.float64]:
+        """Outward flow around the contact region: the FOTS dilation kernel applied to the
+        offset from the nearest point of the region (zero inside it), so a point contact
+        gives exactly the point model and a flat object pushes markers out at its edges."""
+        m = self.model
+        x = self._reference_mm
+        r = x - np.clip(x, p.region_lo_mm, p.region_hi_mm)
+        g = np.exp(-0.5 * np.sum(r * r, axis=1) / m.sigma_dilate_mm**2)
+        return (m.dilation_gain * p.region_depth_mm) * r * g[:, None] / m.mm_per_px
 
     def sample(self) -> TactileSample:
         """Compute (and render) a frame from the current contacts, now."""
@@ -282,7 +315,9 @@ class SimTactileSensor:
             scale = None
         else:
             kw = patches.as_kwargs()
-            positions = ref + self.model.displacement_px_arrays(ref, **kw)
+            positions = (
+                ref + self.model.displacement_px_arrays(ref, **kw) + self._dilation_px(patches)
+            )
             stretch = self.renderer is not None and self.stretch_dots
             scale = self.model.radius_scale_arrays(ref, **kw) if stretch else None
         if self.renderer is not None:

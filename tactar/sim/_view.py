@@ -12,7 +12,12 @@ from tactar.sim.tasks._base import EXPERT_HZ
 
 
 def view_task(
-    task_name: str, *, variation: str = "none", scripted: bool = True, seed: int = 0, cup: str = "soft"
+    task_name: str,
+    *,
+    variation: str = "none",
+    scripted: bool = True,
+    seed: int = 0,
+    cup: str = "soft",
 ) -> None:
     """Run ``task_name`` in the passive viewer until its window is closed."""
     if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):

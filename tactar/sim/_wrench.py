@@ -16,24 +16,24 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
+def _contact_bodies(model: mujoco.MjModel, data: mujoco.MjData) -> NDArray[np.int64]:
+    """(ncon, 2) body ids of every contact's two geoms."""
+    return model.geom_bodyid[data.contact.geom.reshape(-1, 2)]
+
+
 def held_bodies(
     model: mujoco.MjModel, data: mujoco.MjData, finger_a: int, finger_b: int, arm_bodies: set[int]
 ) -> set[int]:
     """Bodies in contact with both fingers (the grasped payload), world excluded."""
-    touch_a: set[int] = set()
-    touch_b: set[int] = set()
-    for i in range(data.ncon):
-        c = data.contact[i]
-        b1 = int(model.geom_bodyid[c.geom1])
-        b2 = int(model.geom_bodyid[c.geom2])
-        for me, other in ((b1, b2), (b2, b1)):
-            if other in arm_bodies or other == 0:
-                continue
-            if me == finger_a:
-                touch_a.add(other)
-            elif me == finger_b:
-                touch_b.add(other)
-    return touch_a & touch_b
+    if data.ncon == 0:
+        return set()
+    bodies = _contact_bodies(model, data)
+    touch: list[set[int]] = []
+    for finger in (finger_a, finger_b):
+        rows = bodies[(bodies == finger).any(axis=1)]
+        others = set(rows[rows != finger].tolist())
+        touch.append({b for b in others if b != 0 and b not in arm_bodies})
+    return touch[0] & touch[1]
 
 
 def contact_wrench(
@@ -46,25 +46,30 @@ def contact_wrench(
 ) -> Array:
     """(6,) force (N) and torque (N m) on ``ee_bodies`` from everything not in ``internal_bodies``,
     about ``tcp_pos``, expressed in the TCP frame (rotation ``tcp_R``, TCP -> world)."""
+    out = np.zeros(6)
+    if data.ncon == 0:
+        return out
+    bodies = _contact_bodies(model, data)
+    ee = np.array(sorted(ee_bodies))
+    internal = np.array(sorted(internal_bodies | ee_bodies))
+    in1 = np.isin(bodies[:, 0], ee)
+    in2 = np.isin(bodies[:, 1], ee)
+    other = np.where(in1, bodies[:, 1], bodies[:, 0])
+    rows = np.flatnonzero((in1 != in2) & ~np.isin(other, internal))
+    if rows.size == 0:
+        return out
+    f6 = np.zeros(6)
     f_world = np.zeros(3)
     t_world = np.zeros(3)
-    f6 = np.zeros(6)
-    for i in range(data.ncon):
-        c = data.contact[i]
-        b1 = int(model.geom_bodyid[c.geom1])
-        b2 = int(model.geom_bodyid[c.geom2])
-        in1, in2 = b1 in ee_bodies, b2 in ee_bodies
-        if in1 == in2:
-            continue
-        other = b2 if in1 else b1
-        if other in internal_bodies:
-            continue
-        mujoco.mj_contactForce(model, data, i, f6)
-        frame = c.frame.reshape(3, 3)  # rows: normal, tangent1, tangent2 (world)
-        force_on_2 = frame.T @ f6[:3]
-        torque_on_2 = frame.T @ f6[3:]
-        sign = -1.0 if in1 else 1.0  # ee is geom1: it feels the opposite of geom2
-        f = sign * force_on_2
+    frames = data.contact.frame.reshape(-1, 3, 3)
+    pos = data.contact.pos.reshape(-1, 3)
+    for i in rows:
+        mujoco.mj_contactForce(model, data, int(i), f6)
+        frame = frames[i]  # rows: normal, tangent1, tangent2 (world)
+        sign = -1.0 if in1[i] else 1.0  # ee is geom1: it feels the opposite of geom2
+        f = sign * (f6[:3] @ frame)
         f_world += f
-        t_world += np.cross(c.pos - tcp_pos, f) + sign * torque_on_2
-    return np.concatenate([tcp_R.T @ f_world, tcp_R.T @ t_world])
+        t_world += np.cross(pos[i] - tcp_pos, f) + sign * (f6[3:] @ frame)
+    out[:3] = tcp_R.T @ f_world
+    out[3:] = tcp_R.T @ t_world
+    return out

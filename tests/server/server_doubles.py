@@ -128,7 +128,9 @@ class WsClient:
     def __init__(self, url: str, **kw: object) -> None:
         from websockets.sync.client import connect
 
-        self.ws = connect(url, open_timeout=10, **kw)
+        # buffer everything: a test that does not read for a while must not stall the link
+        options: dict[str, object] = {"open_timeout": 10, "max_queue": None, "max_size": None}
+        self.ws = connect(url, **{**options, **kw})
 
     def send(self, payload: str | bytes) -> None:
         self.ws.send(payload)

@@ -24,7 +24,9 @@ def engage(ws: WsClient) -> int:
     ws.send(xr_frame(0))
     ws.send(xr_frame(1, grip=True))
     ws.send(xr_frame(2, grip=True, dx=0.001))
-    ws.next_json("state", where=lambda m: m["arms"]["main"]["engaged"])
+    # the echo of frame 2 means the control thread has applied it
+    ws.next_json("state", where=lambda m: m["arms"]["main"]["engaged"]
+                 and m["echo"] is not None and m["echo"]["seq"] == 2)
     return 3
 
 

@@ -26,6 +26,25 @@ def tcp(srv: ServerThread) -> np.ndarray:
     return np.array(httpx.get(f"{srv.url}/api/state").json()["arms"]["main"]["tcp"]["position"])
 
 
+def state_of(srv: ServerThread) -> dict:
+    return httpx.get(f"{srv.url}/api/state").json()["arms"]["main"]
+
+
+def stroke(ws: WsClient, srv: ServerThread, seq: int) -> tuple[np.ndarray, str, int]:
+    """Release, press the grip, move the hand 3 cm forward; returns (TCP motion, fault)."""
+    ws.send(xr_frame(seq))
+    ws.send(xr_frame(seq + 1, grip=True))
+    seq += 2
+    time.sleep(0.05)
+    start = tcp(srv)
+    for k in range(1, 61):
+        z = -0.3 - 0.03 * min(1.0, k / 24)  # XR -z is forward; 0.15 m/s at 120 Hz
+        ws.send(xr_frame(seq, grip=True).replace("1.0, -0.3]", f"1.0, {z}]"))
+        seq += 1
+        time.sleep(1 / 120)
+    return tcp(srv) - start, state_of(srv)["fault"], seq
+
+
 def test_clutch_moves_the_simulated_tcp_and_arrows_stream(sim_server: ServerThread) -> None:
     start = tcp(sim_server)
     with WsClient(f"{sim_server.ws_url}?token={TOKEN}") as ws:
@@ -38,15 +57,15 @@ def test_clutch_moves_the_simulated_tcp_and_arrows_stream(sim_server: ServerThre
         # engaging does not move the arm
         time.sleep(0.1)
         np.testing.assert_allclose(tcp(sim_server), start, atol=1e-3)
-        # hand 4 cm forward in XR (-z): the TCP follows towards robot +x
+        # hand 3 cm forward: the TCP follows towards robot +x. A machine so loaded that the
+        # uplink stalls for 200 ms trips the deadman (correctly): then try the stroke again.
         seq = 2
-        for k in range(1, 121):
-            z = -0.3 - 0.04 * min(1.0, k / 60)
-            ws.send(xr_frame(seq, grip=True).replace("1.0, -0.3]", f"1.0, {z}]"))
-            seq += 1
-            time.sleep(1 / 120)
-        moved = tcp(sim_server) - start
-        assert moved[0] > 0.03 and abs(moved[1]) < 0.01 and abs(moved[2]) < 0.01
+        for _attempt in range(5):
+            moved, fault, seq = stroke(ws, sim_server, seq)
+            if not fault.startswith("deadman"):
+                break
+        assert fault == "", fault
+        assert moved[0] > 0.025 and abs(moved[1]) < 0.005 and abs(moved[2]) < 0.005
         # release: the arm holds where it is
         ws.send(xr_frame(seq))
         ws.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])

@@ -79,3 +79,32 @@ def test_single_controller_any_number_of_watchers(server: ServerThread) -> None:
         # a watcher without the token may not
         c.send('{"type": "command", "name": "take_control"}')
         assert c.next_json("error")["code"] == "control_denied"
+
+
+def test_frames_right_after_hello_are_accepted(server: ServerThread, robot: RecordingRobot) -> None:
+    with WsClient(f"{server.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        ws.send(xr_frame(0, trigger=0.5))  # no wait for the welcome
+        ws.send('{"type": "ping", "t_client_ms": 3}')
+        ws.next_json("pong")
+        assert robot.gripper["main"] is not None and robot.gripper["main"].width_m == 0.04
+
+
+def test_control_cannot_be_taken_while_the_clutch_is_held(server: ServerThread) -> None:
+    with WsClient(f"{server.ws_url}?token={TOKEN}") as a, \
+            WsClient(f"{server.ws_url}?token={TOKEN}") as b:
+        a.send(hello())
+        a.next_json("welcome")
+        b.send(hello())
+        b.next_json("welcome")
+        a.send(xr_frame(0))
+        a.send(xr_frame(1, grip=True))
+        a.next_json("state", where=lambda m: m["arms"]["main"]["engaged"])
+        b.send('{"type": "command", "name": "take_control"}')
+        err = b.next_json("error")
+        assert err["code"] == "control_denied" and "clutch" in err["message"]
+        a.send('{"type": "command", "name": "release_control"}')
+        ev = b.next_json("event", where=lambda m: m["name"] == "control")
+        assert ev["detail"]["controller_id"] is None
+        state = a.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])
+        assert state["controller_id"] is None

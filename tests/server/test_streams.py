@@ -20,6 +20,7 @@ from tests.server.server_doubles import (
     WsClient,
     hello,
     make_settings,
+    wait_for,
     xr_frame,
 )
 from tests.teleop.teleop_doubles import RecordingRobot
@@ -125,3 +126,35 @@ def test_https_and_wss_with_the_self_signed_certificate(tmp_path: Path) -> None:
             assert ws.next_json("welcome")["role"] == "control"
         # the certificate sits in the user's config dir and is reused
         assert srv.cert.cert.parent == settings.resolved_config_dir() / "tls"
+
+
+def test_a_stalled_socket_gets_drops_while_others_stay_live(tmp_path: Path) -> None:
+    import socket
+
+    from websockets.sync.client import connect
+
+    cam = CameraFeed(PatternCamera(fps=30.0, size=(480, 640)), name="wrist", rate_hz=30.0,
+                     jpeg_quality=90)
+    rig = Rig(robot=RecordingRobot(), cameras=[cam])
+    with ServerThread(make_settings(tmp_path), rig=rig) as srv:
+        sock = socket.socket()
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        sock.connect(("127.0.0.1", srv.port))
+        stalled = connect(f"{srv.ws_url}", sock=sock, max_queue=1, max_size=None)
+        stalled.send(hello(client="stalled"))
+        with WsClient(srv.ws_url, close_timeout=1) as live:
+            live.send(hello(client="live"))
+            live.next_json("welcome")
+
+            def stalled_client() -> dict | None:
+                clients = httpx.get(f"{srv.url}/api/state").json()["clients"]
+                mine = [c for c in clients if c["client"] == "stalled"]
+                return mine[0] if mine and mine[0]["dropped"] > 20 else None
+
+            info = wait_for(stalled_client, timeout_s=30)
+            assert info["pending"] <= 2 + 64  # one slot per stream (+ bounded replies)
+            # the live client still gets fresh frames
+            first = live.next_json("state")["t_server_ns"]
+            later = live.next_json("state", where=lambda m: m["t_server_ns"] > first)
+            assert later["t_server_ns"] > first
+        stalled.socket.close()

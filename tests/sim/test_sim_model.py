@@ -8,8 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from tactar.sim import BIMANUAL, SceneSpec, build_model
-from tactar.sim import _panda
+from tactar.sim import BIMANUAL, SceneSpec, _panda, build_model
 from tactar.sim.tasks import TASKS
 
 
@@ -65,8 +64,13 @@ def test_kinematics_match_the_dh_table() -> None:
     model = build_model(SceneSpec())
     data = mujoco.MjData(model)
     rng = np.random.default_rng(0)
-    hand_rot = np.array([[math.cos(-math.pi / 4), -math.sin(-math.pi / 4), 0],
-                         [math.sin(-math.pi / 4), math.cos(-math.pi / 4), 0], [0, 0, 1]])
+    hand_rot = np.array(
+        [
+            [math.cos(-math.pi / 4), -math.sin(-math.pi / 4), 0],
+            [math.sin(-math.pi / 4), math.cos(-math.pi / 4), 0],
+            [0, 0, 1],
+        ]
+    )
     for _ in range(20):
         q = rng.uniform(_panda.Q_MIN, _panda.Q_MAX)
         data.qpos[:7] = q
@@ -75,7 +79,9 @@ def test_kinematics_match_the_dh_table() -> None:
         tcp = T[:3, 3] + T[:3, :3] @ np.array([0, 0, _panda.TCP_Z])
         site = model.site("main/tcp").id
         np.testing.assert_allclose(data.site_xpos[site], tcp, atol=1e-9)
-        np.testing.assert_allclose(data.site_xmat[site].reshape(3, 3), T[:3, :3] @ hand_rot, atol=1e-9)
+        np.testing.assert_allclose(
+            data.site_xmat[site].reshape(3, 3), T[:3, :3] @ hand_rot, atol=1e-9
+        )
 
 
 def test_joint_limits_and_torques_are_the_datasheet_values() -> None:
@@ -94,3 +100,13 @@ def test_total_mass_is_the_identified_one() -> None:
     links = sum(model.body(f"main/link{i}").mass[0] for i in range(1, 8))
     assert links == pytest.approx(sum(_panda.LINK_MASS))
     assert 15.0 < links < 17.0  # Gaz et al. 2019: ~16.1 kg for links 1..7
+
+
+def test_shipped_model_files_match_the_generator_and_load_offline() -> None:
+    from tactar.sim._models import MODEL_SCENES, model_path, shipped_text
+
+    for name, spec in MODEL_SCENES.items():
+        path = model_path(name)
+        assert path.read_text() == shipped_text(spec), "regenerate: python -m tactar.sim._models"
+        model = mujoco.MjModel.from_xml_path(str(path))
+        assert model.nu == 8 * len(spec.arms)

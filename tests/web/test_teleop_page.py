@@ -51,7 +51,8 @@ def wait_tcp_settled(srv, *, arm: str = "main", timeout_s: float = 5.0) -> np.nd
 
 def grip_move_release(page, live_server, *, tolerance_m: float) -> None:
     """Grip, move the right controller 10 cm forward, release, move on: check /api/state."""
-    open_page(page, live_server.page_url())
+    if page.url == "about:blank":
+        open_page(page, live_server.page_url())
     welcome = wait_for(page, "tactar.welcome()")
     assert welcome["role"] == "control"
     wait_for(page, "tactar.state() !== null")
@@ -82,8 +83,15 @@ def test_grip_moves_tcp_10cm_in_the_mapped_direction_and_release_holds(page, liv
     grip_move_release(page, live_server, tolerance_m=0.003)
 
 
-def test_grip_moves_the_simulated_tcp_10cm(page, sim_server):
-    grip_move_release(page, sim_server, tolerance_m=0.01)
+def test_simulated_arm_every_marker_has_an_arrow_and_grip_moves_it_10cm(page, sim_server):
+    open_page(page, sim_server.page_url())
+    welcome = wait_for(page, "tactar.welcome()")
+    optical = {s["name"]: s["marker_count"] for s in welcome["sensors"] if s["kind"] == "optical"}
+    assert optical and all(n > 0 for n in optical.values())
+    wait_for(page, f"tactar.arrowCount() === {sum(optical.values())}")
+    counts = page.evaluate("tactar.arrowCounts()")
+    assert {name: counts[name]["drawn"] for name in optical} == optical
+    grip_move_release(page, sim_server, tolerance_m=0.005)
 
 
 def test_every_marker_of_every_sensor_has_an_arrow(page, live_server):
@@ -183,7 +191,8 @@ def test_calibration_with_the_controllers_is_saved_and_reloaded(page, live_serve
     wait_for(page, "!tactar.calibration.status().active")
     assert np.allclose(page.evaluate("tactar.calibration.status().current")["position"],
                        before["position"], atol=1e-6)
-    assert live_server.api_state()["calibration"]["default"] in (True, False)
+    assert live_server.api_state()["calibration"]["default"] is True
+    assert not list(live_server.calibration_dir.glob("*.json"))
 
 
 def test_page_reconnects_after_a_server_restart(page, live_server):
@@ -220,3 +229,39 @@ def test_desktop_view_without_xr(page, live_server):
     assert page.is_disabled("#enter-ar")
     wait_for(page, "tactar.arrowCount() === 126")
     assert page.evaluate("tactar.stats().loopErrors") == 0
+
+
+def test_tracking_loss_holds_the_arm_and_the_hud_warns(page, live_server):
+    open_page(page, live_server.page_url())
+    wait_for(page, "tactar.state() !== null && tactar.connection().role === 'control'")
+    set_button(page, "right", "squeeze", 1.0)
+    wait_for(page, "tactar.state().arms.main.engaged === true")
+    p0 = tcp_world(live_server)
+    page.evaluate("tactar.xrDevice.controllers.right.connected = false")
+    wait_for(page, "tactar.state().arms.main.engaged === false")
+    wait_for(page, "tactar.hud().warnings.some((w) => w.startsWith('main: '))")
+    page.evaluate("tactar.xrDevice.controllers.right.connected = true")
+    move_controller(page, "right", (0.0, 0.0, -0.05), steps=20)
+    assert np.linalg.norm(wait_tcp_settled(live_server) - p0) < 2e-3
+
+
+def test_a_second_page_watches_until_it_takes_control(browser, page, live_server):
+    open_page(page, live_server.page_url())
+    wait_for(page, "tactar.connection().role === 'control'")
+    ctx = browser.new_context(viewport={"width": 720, "height": 480})
+    try:
+        second = ctx.new_page()  # on a desk: IWER's AR overlay would cover the page's buttons
+        open_page(second, live_server.page_url(), enter_ar=False)
+        wait_for(second, "tactar.connection().role === 'watch'")
+        assert second.is_visible("#take-control")
+        assert second.evaluate("tactar.connection().framesSent") == 0
+        second.click("#take-control")
+        wait_for(second, "tactar.connection().role === 'control'")
+        wait_for(page, "tactar.connection().role === 'watch'")
+        sent = page.evaluate("tactar.connection().framesSent")
+        frames_later(page, 10)
+        assert page.evaluate("tactar.connection().framesSent") == sent
+        assert second.evaluate("tactar.enterXR('immersive-ar')") is True
+        wait_for(second, "tactar.connection().framesSent > 10")
+    finally:
+        ctx.close()

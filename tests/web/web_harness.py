@@ -191,10 +191,11 @@ class SyntheticCamera(FrameSource):
 
 
 def sim_rig():
-    """The server's own simulator rig (``tactar serve --sim``): a MuJoCo Panda arm."""
+    """The server's own simulator rig (``tactar serve --sim``): a MuJoCo Panda arm with its
+    simulated tactile pads; no rendered cameras (too slow for CI without a GPU)."""
     from tactar.server import build_rig
 
-    return build_rig(ServeSettings(sim=True))
+    return build_rig(ServeSettings(sim=True, sim_cameras=False))
 
 
 def sim_available() -> str | None:

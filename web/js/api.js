@@ -36,7 +36,7 @@ export function installApi(app, xrDevice) {
       const c = app.conn;
       if (!c) return { status: "offline" };
       return {
-        status: c.status, connects: c.connects, rttMs: c.rttMs, uplinkHz: c.uplinkHz,
+        status: c.status, connects: c.connects, rttMs: c.rttMs, netMs: c.netMs, uplinkHz: c.uplinkHz,
         framesSent: c.framesSent, framesSkipped: c.framesSkipped, sent: c.sent,
         received: c.received, role: app.role, clientId: app.clientId, fatal: c.fatal,
       };

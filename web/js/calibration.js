@@ -82,6 +82,13 @@ export class Calibration {
   /** Send the candidate; the mode ends when the server's calibration event comes back. */
   save() {
     if (!this.active) return false;
+    if (matricesClose(this.candidate, this.current) && this.pending === null) {
+      // nothing to change (e.g. right after a reset): the server keeps what it has
+      this.active = false;
+      this.dragHand = null;
+      this.onChange(this);
+      return true;
+    }
     const ok = this.send(calibrationSetMessage(matrixToPose(this.candidate)));
     if (!ok) {
       this.lastError = "not connected: calibration not saved";

@@ -39,6 +39,7 @@ export class Connection {
     this.closedByUser = false;
     this.fatal = null; // set when the server refuses us for good (schema mismatch)
     this.rttMs = NaN;
+    this.netMs = NaN;
     this.sent = 0; // uplink messages sent (all kinds)
     this.framesSent = 0; // xr_frame messages sent
     this.framesSkipped = 0; // xr_frame not sent because the socket was not open
@@ -133,7 +134,10 @@ export class Connection {
       if (this.h.onBinary) this.h.onBinary(msg);
       return;
     }
-    if (msg.type === "pong") this.rttMs = performance.now() - msg.t_client_ms;
+    if (msg.type === "pong") {
+      this.rttMs = performance.now() - msg.t_client_ms;
+      this.netMs = this.rttMs;
+    }
     if (this.h.onMessage) this.h.onMessage(msg);
   }
 
@@ -170,8 +174,13 @@ export class Connection {
     this.send(pingMessage(performance.now()));
   }
 
-  /** Round trip measured from the controller's echo in `state`. */
+  /**
+   * Round trip measured from the controller's echo in `state`: the whole loop, and the
+   * part outside the server (minus the time the uplink waited there for the state tick).
+   */
   noteEcho(echo, now) {
-    if (echo) this.rttMs = now - echo.t_client_ms;
+    if (!echo) return;
+    this.rttMs = now - echo.t_client_ms;
+    this.netMs = this.rttMs - echo.held_ms;
   }
 }

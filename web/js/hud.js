@@ -22,7 +22,7 @@ export class Hud {
       warnings: doc.getElementById("hud-warnings"),
     };
     this.model = {
-      conn: "connecting", role: "", rttMs: NaN, uplinkHz: 0, recording: "-", episode: 0,
+      conn: "connecting", role: "", rttMs: NaN, netMs: NaN, uplinkHz: 0, recording: "-", episode: 0,
       saved: 0, clutch: "-", mode: "teleop",
     };
     this.lines = ["", "", "", "", "", ""];
@@ -102,7 +102,10 @@ export class Hud {
 
   _format() {
     const m = this.model;
-    const rtt = Number.isFinite(m.rttMs) ? `${m.rttMs.toFixed(1)} ms` : "-";
+    let rtt = Number.isFinite(m.rttMs) ? `${m.rttMs.toFixed(0)} ms` : "-";
+    if (Number.isFinite(m.netMs) && Number.isFinite(m.rttMs) && m.netMs < m.rttMs - 0.5) {
+      rtt += ` (net ${m.netMs.toFixed(0)})`;
+    }
     const rec = m.recording === "recording" ? `REC ep ${m.episode}` : `${m.recording} (next ep ${m.episode})`;
     return {
       conn: m.role ? `${m.conn} (${m.role})` : m.conn,

@@ -4,7 +4,6 @@
 // devui=0|1 (IWER DevUI; default on unless under automation), panels=world|head,
 // offline=1 (no WebSocket; for the benchmark).
 
-import * as THREE from "three";
 import { Calibration } from "./calibration.js";
 import { Connection, wsUrl } from "./connection.js";
 import { maybeEmulate } from "./emulate.js";
@@ -50,12 +49,13 @@ class App {
       send: (t) => this.conn !== null && this.conn.send(t),
       onChange: () => this._calibrationChanged(),
     });
-    this._m = new THREE.Matrix4();
 
     this.conn = null;
+    this.token = params.get("token") || "";
+    this.hadControl = false;
     if (params.get("offline") !== "1") {
       const detail = xrDevice ? "emulated" : /OculusBrowser/.test(navigator.userAgent) ? "Quest" : "";
-      this.conn = new Connection(wsUrl(location, params.get("token") || ""), {
+      this.conn = new Connection(wsUrl(location, this.token), {
         onMessage: (m) => this._onMessage(m),
         onBinary: (f) => this._onBinary(f),
         onBad: (b) => this._onBad(b),
@@ -63,6 +63,7 @@ class App {
         onClose: (info) => {
           this.role = "";
           this.hud.set("role", "");
+          this.hud.condition("watch", false);
           if (info.code === 4001) this.hud.condition("schema", true, `server refused: ${info.reason || "schema mismatch"}; reload`);
         },
       }, { wantControl: true, clientDetail: detail });
@@ -88,11 +89,11 @@ class App {
     switch (m.type) {
       case "welcome":
         this.welcome = m;
-        this.role = m.role;
         this.clientId = m.client_id;
-        this.hud.set("role", m.role);
-        this.hud.condition("watch", m.role !== "control",
-          m.role !== "control" ? `watching only: ${m.reason || "no control token"}` : "");
+        this._setRole(m.role, m.reason);
+        // back after a dropped link while our old socket still counts as the controller:
+        // ask for control again (the server refuses while a clutch is held)
+        if (m.role === "watch" && this.hadControl && this.token) this.command("take_control");
         this.hud.condition("schema", false);
         this.viewer.setRig(m.arms, m.sensors);
         this.panels.setCameras(m.cameras || []);
@@ -107,7 +108,7 @@ class App {
         this._onEvent(m);
         break;
       case "error":
-        if (this.calibration.pending && (m.code === "not_controller" || m.code === "invalid_value" || m.code === "malformed")) {
+        if (this.calibration.pending && ["not_controller", "invalid_value", "malformed"].includes(m.code)) {
           this.calibration.pending = null;
           this.hud.warn("calib", `calibration not saved: ${m.message || m.code}`);
         }
@@ -135,6 +136,11 @@ class App {
       }
       case "control":
         this.hud.set("controller", d.controller_id);
+        if (d.controller_id === this.clientId) this._setRole("control", "");
+        else if (this.role === "control") {
+          this.hadControl = false; // handed over on purpose: do not take it back on reconnect
+          this._setRole("watch", d.controller_id === null ? "control released" : `client ${d.controller_id} took control`);
+        }
         break;
       case "recording":
         break; // the next `state` carries it too
@@ -221,6 +227,7 @@ class App {
       if (this.conn) {
         this.conn.tickRate(t0);
         this.hud.set("rttMs", this.conn.rttMs);
+        this.hud.set("netMs", this.conn.netMs);
         this.hud.set("uplinkHz", this.conn.uplinkHz);
       }
       this.hud.update(t0, this.viewer.renderer.xr.isPresenting);
@@ -241,9 +248,11 @@ class App {
     if (!ref) return;
     this.xrFrames++;
     if (this.placePanels) {
-      this.placePanels = false;
-      const cam = this.viewer.renderer.xr.getCamera();
-      this.panels.placeInFront(cam.position, cam.quaternion);
+      const viewer = frame.getViewerPose(ref);
+      if (viewer) {
+        this.placePanels = false;
+        this.panels.placeInFront(viewer.transform.position, viewer.transform.orientation);
+      }
     }
     const dtS = this.lastXrT > 0 ? (now - this.lastXrT) / 1000 : 0;
     this.lastXrT = now;
@@ -277,6 +286,7 @@ class App {
     $("calib-save").addEventListener("click", () => this.calibration.save());
     $("calib-cancel").addEventListener("click", () => this.calibration.cancel());
     $("calib-reset").addEventListener("click", () => this.calibration.reset());
+    $("take-control").addEventListener("click", () => this.command("take_control"));
     $("panels-space").addEventListener("click", () => {
       this.panels.setSpace(this.panels.space === "world" ? "head" : "world");
       $("panels-space").textContent = `Panels: ${this.panels.space}`;
@@ -293,6 +303,14 @@ class App {
     this.hud.set("mode", c.active
       ? (c.pending === "save" ? "calibrate: saving..." : "CALIBRATE grip drag, A save, B cancel, stick-press reset")
       : "teleop");
+  }
+
+  _setRole(role, reason) {
+    this.role = role;
+    if (role === "control") this.hadControl = true;
+    this.hud.set("role", role);
+    this.hud.condition("watch", role === "watch", `watching only: ${reason || "no control token"}`);
+    document.getElementById("take-control").hidden = !(role === "watch" && this.token);
   }
 
   command(name, arm = null) {

@@ -49,10 +49,11 @@ def _f(v: Array | tuple[float, ...]) -> str:
     return " ".join(f"{x:.6g}" for x in np.atleast_1d(np.asarray(v, dtype=float)))
 
 
-def free_tool_xml(name: str, pos: Array, geoms: str, *, mass_kg: float) -> str:
-    """A free body in the TCP-aligned tool frame (z down, the working end along +z)."""
+def free_tool_xml(name: str, pos: Array, geoms: str, *, mass_kg: float, R: Array = R_DOWN) -> str:
+    """A free body in the TCP-aligned tool frame (z down, the working end along +z):
+    its frame is the TCP frame when grasped, orientation ``R`` at the start."""
     return (
-        f'<body name="{name}" pos="{_f(pos)}" quat="0 1 0 0">'
+        f'<body name="{name}" pos="{_f(pos)}" quat="{_f(matrix_to_quat(R))}">'
         f'<freejoint name="{name}"/>'
         f'<inertial pos="0 0 0.01" mass="{mass_kg}" diaginertia="2e-5 2e-5 1e-5"/>'
         f"{geoms}</body>"
@@ -63,7 +64,7 @@ def pedestal_xml(name: str, xy: Array, top_z: float) -> str:
     return (
         f'<geom name="{name}" type="box" size="0.03 0.03 {top_z / 2:.5f}" '
         f'pos="{xy[0]:.5f} {xy[1]:.5f} {top_z / 2:.5f}" rgba="0.4 0.4 0.45 1" contype="1" '
-        f'conaffinity="3"/>'
+        f'conaffinity="7"/>'
     )
 
 
@@ -110,7 +111,9 @@ class Holder:
     @property
     def T_world_object(self) -> Transform:
         d = self._robot.data
-        return Transform(position=d.mocap_pos[self._id].copy(), quat_wxyz=d.mocap_quat[self._id].copy())
+        return Transform(
+            position=d.mocap_pos[self._id].copy(), quat_wxyz=d.mocap_quat[self._id].copy()
+        )
 
 
 def random_offset(rng: np.random.Generator, *, min_m: float, max_m: float, axes: Array) -> Array:
@@ -136,7 +139,9 @@ class SimTask(abc.ABC):
 
     def __init__(self, *, variation: str = "none", seed: int = 0) -> None:
         if variation not in VARIATIONS:
-            raise ConfigError(f"unknown variation {variation!r}; use one of {', '.join(VARIATIONS)}")
+            raise ConfigError(
+                f"unknown variation {variation!r}; use one of {', '.join(VARIATIONS)}"
+            )
         self.variation = variation
         self.seed = seed
         self.rng = np.random.default_rng(seed)
@@ -195,7 +200,9 @@ class Commander:
     ) -> Iterator[None]:
         """Straight-line moves of each arm's target to ``targets`` (all arms in step)."""
         start = {a: self.cmd[a] for a in targets}
-        dist = max(float(np.linalg.norm(T.position - start[a].position)) for a, T in targets.items())
+        dist = max(
+            float(np.linalg.norm(T.position - start[a].position)) for a, T in targets.items()
+        )
         ang = max(float(_angle(T, start[a])) for a, T in targets.items())
         n = max(1, math.ceil(max(dist / speed_m_s, ang / 0.8) / self.dt))
         for k in range(1, n + 1):
@@ -248,7 +255,9 @@ def interpolate(T0: Transform, T1: Transform, s: float) -> Transform:
     )
 
 
-def contact_normal_force(robot: SimRobot, geoms_a: set[int], geoms_b: set[int]) -> tuple[float, list[Array]]:
+def contact_normal_force(
+    robot: SimRobot, geoms_a: set[int], geoms_b: set[int]
+) -> tuple[float, list[Array]]:
     """Total normal force (N) between two geom sets and the contact points (world)."""
     import mujoco
 
@@ -279,7 +288,9 @@ def clip_xml(tool: str) -> str:
 class ToolClip:
     """Releases a tool's stand weld once both fingers squeeze it with >= ``release_force_n``."""
 
-    def __init__(self, robot: SimRobot, tool: str, arm: str, *, release_force_n: float = 10.0) -> None:
+    def __init__(
+        self, robot: SimRobot, tool: str, arm: str, *, release_force_n: float = 10.0
+    ) -> None:
         self._robot = robot
         self._eq = robot.model.equality(f"{tool}_clip").id
         self._body = robot.model.body(tool).id

@@ -1,6 +1,7 @@
 """Bimanual lifting: two arms clamp a force-limited paper cup between handles and lift it.
 
-Each arm grasps a flat handle; the handles clamp the cup from both sides (world +-y) and
+Each arm grasps a flat handle, fingers closing along world x (so the two hands, thin in
+that direction, fit side by side); the handles clamp the cup from both sides (world +-y) and
 lift it along a quarter-circle curve (up ``LIFT_HEIGHT_M``, forward ``LIFT_FORWARD_M``).
 The cup is squeezed when the clamp force (low-pass filtered over 20 ms) exceeds its
 ``squeeze_n`` (soft cup 4 N, hard cup 8 N). Score as in the paper: lifted along the curve
@@ -23,6 +24,7 @@ from tactar.errors import ConfigError
 from tactar.sim._robot import SimRobot
 from tactar.sim._scene import BIMANUAL, SceneSpec
 from tactar.sim.tasks._base import (
+    R_DOWN,
     Commander,
     SimTask,
     ToolClip,
@@ -38,15 +40,17 @@ CUP_POS = np.array([0.5, 0.0, 0.045])
 CUP_RADIUS_M = 0.035
 CUP_HALF_HEIGHT_M = 0.045
 CUP_MASS_KG = 0.03
-HANDLE_HALF_THICKNESS_M = 0.008
+HANDLE_HALF_THICKNESS_M = 0.03  # keeps the two wrists ~13 cm apart
 HANDLE_Y_M = 0.15
 TCP_Z_M = 0.125  # grasp height of the handles (their lower ends 1.5 cm above the table)
 SQUEEZE_N = {"soft": 4.0, "hard": 8.0}
 LIFT_HEIGHT_M = 0.12
 LIFT_FORWARD_M = 0.06
 GRASP_FORCE_N = 20.0
-FORCE_GAIN_M_PER_NS = 0.002
+FORCE_GAIN_M_PER_NS = 0.006
 SIDES = {"left": 1.0, "right": -1.0}  # world y of each arm's side
+# TCP pointing down, fingers closing along world x: TCP x = -world y, TCP y = -world x
+R_LIFT = R_DOWN @ np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 class LiftTask(SimTask):
@@ -70,7 +74,7 @@ class LiftTask(SimTask):
 
     def scene(self) -> SceneSpec:
         handle = (
-            f'<geom class="object" type="box" size="0.02 {HANDLE_HALF_THICKNESS_M} 0.065" '
+            f'<geom class="object" type="box" size="{HANDLE_HALF_THICKNESS_M} 0.02 0.065" '
             'pos="0 0 0.045" rgba="0.35 0.35 0.7 1" friction="1 0.02 0.002"/>'
         )
         cup = (
@@ -82,17 +86,29 @@ class LiftTask(SimTask):
             "</body>"
         )
         world = "".join(
-            free_tool_xml(f"handle_{arm}", np.array([CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M]), handle,
-                          mass_kg=0.05)
+            free_tool_xml(
+                f"handle_{arm}",
+                np.array([CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M]),
+                handle,
+                mass_kg=0.05,
+                R=R_LIFT,
+            )
             for arm, s in SIDES.items()
         )
         equality = "".join(clip_xml(f"handle_{arm}") for arm in SIDES)
-        return SceneSpec(arms=BIMANUAL, worldbody=world + cup, equality=equality,
-                         external_camera=True)
+        return SceneSpec(
+            arms=BIMANUAL,
+            worldbody=world + cup,
+            equality=equality,
+            external_camera=True,
+            noslip_iterations=3,  # the clamped cup would otherwise creep out over seconds
+        )
 
     def reset(self, robot: SimRobot) -> None:
         robot.reset(
-            tcp={arm: pose((CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M)) for arm, s in SIDES.items()}
+            tcp={
+                arm: pose((CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M), R_LIFT) for arm, s in SIDES.items()
+            }
         )
         d, m = robot.data, robot.model
         adr = m.jnt_qposadr[m.joint("cup").id]
@@ -109,7 +125,9 @@ class LiftTask(SimTask):
         return self.robot.data.xpos[self._cup_body].copy()
 
     def clamp_forces(self, robot: SimRobot) -> dict[str, float]:
-        return {arm: contact_normal_force(robot, g, self._cup)[0] for arm, g in self._handles.items()}
+        return {
+            arm: contact_normal_force(robot, g, self._cup)[0] for arm, g in self._handles.items()
+        }
 
     def on_tick(self, robot: SimRobot) -> None:
         t = robot.time_s
@@ -139,7 +157,8 @@ class LiftTask(SimTask):
             if self.variation == "before-contact" and self.first_contact_s is None:
                 gaps = [
                     abs(robot.get_state(a).T_world_tcp.position[1] - self.cup_pos[1])
-                    - CUP_RADIUS_M - HANDLE_HALF_THICKNESS_M
+                    - CUP_RADIUS_M
+                    - HANDLE_HALF_THICKNESS_M
                     for a in SIDES
                 ]
                 if min(gaps) < 0.02:
@@ -182,11 +201,20 @@ class LiftTask(SimTask):
     def expert(self, robot: SimRobot) -> Iterator[None]:
         cmd = Commander(robot)
         yield from cmd.grasp(tuple(SIDES), force_n=GRASP_FORCE_N)
-        up = {a: pose((CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M + 0.02)) for a, s in SIDES.items()}
+        up = {
+            a: pose((CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M + 0.02), R_LIFT) for a, s in SIDES.items()
+        }
         yield from cmd.move_to(up, speed_m_s=0.1)
         cup = self.cup_pos
         near = {
-            a: pose((cup[0], cup[1] + s * (CUP_RADIUS_M + HANDLE_HALF_THICKNESS_M + 0.035), TCP_Z_M + 0.02))
+            a: pose(
+                (
+                    cup[0],
+                    cup[1] + s * (CUP_RADIUS_M + HANDLE_HALF_THICKNESS_M + 0.035),
+                    TCP_Z_M + 0.02,
+                ),
+                R_LIFT,
+            )
             for a, s in SIDES.items()
         }
         yield from cmd.move_to(near, speed_m_s=0.1)
@@ -199,9 +227,8 @@ class LiftTask(SimTask):
         contact = {a: False for a in SIDES}
         force_f = {a: 0.0 for a in SIDES}
         s = 0.0  # lift progress 0..1
-        hold_steps = 0
         settle = 0
-        while hold_steps < round(1.0 / cmd.dt):
+        while True:  # lift, then keep holding (and regulating the clamp force) to the end
             forces = {}
             for a, side in SIDES.items():
                 st = robot.get_state(a)
@@ -217,20 +244,20 @@ class LiftTask(SimTask):
             else:
                 for a in SIDES:
                     rate = FORCE_GAIN_M_PER_NS * (force_f[a] - target_n)
-                    gap[a] += float(np.clip(rate, -0.01, 0.01)) * cmd.dt
+                    gap[a] += float(np.clip(rate, -0.02, 0.02)) * cmd.dt
                 settle += 1
                 if settle > round(0.5 / cmd.dt):
-                    if s < 1.0:
-                        s = min(1.0, s + cmd.dt / 3.0)
-                    else:
-                        hold_steps += 1
+                    s = min(1.0, s + cmd.dt / 3.0)
             lift = np.array(
-                [LIFT_FORWARD_M * (1 - math.cos(math.pi / 2 * s)), 0.0,
-                 LIFT_HEIGHT_M * math.sin(math.pi / 2 * s)]
+                [
+                    LIFT_FORWARD_M * (1 - math.cos(math.pi / 2 * s)),
+                    0.0,
+                    LIFT_HEIGHT_M * math.sin(math.pi / 2 * s),
+                ]
             )
             for a, side in SIDES.items():
                 g = float(np.clip(gap[a], -0.02, 0.05))
                 y = cup0[1] + side * (CUP_RADIUS_M + HANDLE_HALF_THICKNESS_M + g)
                 p = np.array([cup0[0], y, TCP_Z_M + 0.02]) + lift
-                cmd.send(a, pose(p))
+                cmd.send(a, pose(p, R_LIFT))
             yield

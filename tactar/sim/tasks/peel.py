@@ -116,7 +116,11 @@ class PeelTask(SimTask):
         if self.perturbed_at_s is not None or self.variation == "none":
             return
         if self.variation == "before-contact":
-            if self.clip.released and self.first_contact_s is None and self._blade_gap_m(robot) < 0.025:
+            if (
+                self.clip.released
+                and self.first_contact_s is None
+                and self._blade_gap_m(robot) < 0.025
+            ):
                 axes = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
                 offset = random_offset(self.rng, min_m=0.015, max_m=0.025, axes=axes)
                 self.holder.move(HolderMove(t, 0.4, offset))
@@ -125,7 +129,9 @@ class PeelTask(SimTask):
             if not hasattr(self, "_after_delay"):
                 self._after_delay = float(self.rng.uniform(0.5, 2.0))
             if t >= self.first_contact_s + self._after_delay:
-                side = random_offset(self.rng, min_m=0.0, max_m=0.01, axes=np.array([[0.0, 1.0, 0.0]]))
+                side = random_offset(
+                    self.rng, min_m=0.0, max_m=0.01, axes=np.array([[0.0, 1.0, 0.0]])
+                )
                 offset = np.array([0.0, 0.0, -self.rng.uniform(0.01, 0.02)]) + side
                 self.holder.move(HolderMove(t, 0.3, offset))
                 self.perturbed_at_s = t
@@ -144,7 +150,9 @@ class PeelTask(SimTask):
     def expert(self, robot: SimRobot) -> Iterator[None]:
         cmd = Commander(robot)
         yield from cmd.grasp(("main",), force_n=GRASP_FORCE_N)
-        yield from cmd.move_to({"main": pose(TOOL_START + np.array([0.0, 0.0, 0.06]))}, speed_m_s=0.2)
+        yield from cmd.move_to(
+            {"main": pose(TOOL_START + np.array([0.0, 0.0, 0.06]))}, speed_m_s=0.2
+        )
         s0 = -CUCUMBER_HALF_M - 0.012
         yield from cmd.move_to({"main": self.stroke_pose(s0, 0.04)}, speed_m_s=0.2)
         yield from self._stroke(cmd, robot, s0, CUCUMBER_HALF_M + 0.015)

@@ -79,7 +79,8 @@ class WipeTask(SimTask):
         vase = (
             '<body name="vase" mocap="true" pos="0.52 0 0.17">'
             f'<geom name="vase" class="object" type="cylinder" size="{VASE_RADIUS_M} 0.08" '
-            'quat="0.7071068 0 0.7071068 0" rgba="0.75 0.55 0.35 1" solref="0.02 1" friction="0.6 0.01 0.001"/>'
+            'quat="0.7071068 0 0.7071068 0" rgba="0.75 0.55 0.35 1" solref="0.02 1" '
+            'friction="0.6 0.01 0.001"/>'
             f"{sites}</body>"
         )
         world = (
@@ -126,7 +127,9 @@ class WipeTask(SimTask):
         if points and FORCE_BAND_N[0] <= force <= FORCE_BAND_N[1]:
             # marks under the pressed eraser face (tool frame: face at z = TOOL_LENGTH_M)
             d = robot.data
-            T_tool = Transform(position=d.xpos[self._eraser_body], quat_wxyz=d.xquat[self._eraser_body])
+            T_tool = Transform(
+                position=d.xpos[self._eraser_body], quat_wxyz=d.xquat[self._eraser_body]
+            )
             local = T_tool.inverse().apply(self.holder.T_world_object.apply(self.marks))
             under = (
                 (np.abs(local[:, 0]) <= ERASER_HALF_M[0])
@@ -151,7 +154,10 @@ class WipeTask(SimTask):
             if not hasattr(self, "_after_delay"):
                 self._after_delay = float(self.rng.uniform(0.5, 2.0))
             if t >= self.first_contact_s + self._after_delay:
-                n = self.holder.T_world_object.position - robot.get_state("main").T_world_tcp.position
+                n = (
+                    self.holder.T_world_object.position
+                    - robot.get_state("main").T_world_tcp.position
+                )
                 n /= np.linalg.norm(n)
                 side = random_offset(self.rng, min_m=0.0, max_m=0.01, axes=np.eye(3))
                 offset = n * self.rng.uniform(0.015, 0.025) + side

@@ -1,0 +1,227 @@
+"""Headless scripted demonstrations in the simulator, recorded like real ones
+(``tactar record --sim --task wipe --scripted --episodes N --out DIR``)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tactar.errors import ConfigError
+from tactar.record._hooks import RecordingRobot
+from tactar.record._recorder import EpisodeInfo, Recorder, RecorderConfig, SensorInfo
+from tactar.tactile import MarkerFrame
+
+log = logging.getLogger("tactar.record")
+
+
+@dataclass(frozen=True)
+class SimRecordConfig:
+    """Scripted episodes to record.
+
+    Attributes:
+        task: "wipe", "peel" or "lift".
+        episodes: number of episodes; episode k uses seed ``seed + k``.
+        out_dir: folder of the episode files.
+        scripted: drive the arms with the task's scripted expert (else they hold still).
+        variation: "none", "before-contact" or "after-contact".
+        seconds: simulated seconds per episode (None: the task's default).
+        seed: first seed.
+        state_hz: arm state rate.
+        tactile: record the gel pads (ground-truth marker flow at the sensor rate).
+        tactile_images: also render and record the pads' marker images.
+        cameras: record the wrist (and external) cameras.
+        camera_fps / camera_size: camera rate and (width, height).
+        success_score: score at or above which an episode is labelled "success".
+    """
+
+    task: str = "wipe"
+    episodes: int = 1
+    out_dir: Path = Path("recordings")
+    scripted: bool = True
+    variation: str = "none"
+    seconds: float | None = None
+    seed: int = 0
+    state_hz: float = 120.0
+    tactile: bool = True
+    tactile_images: bool = True
+    cameras: bool = True
+    camera_fps: float = 30.0
+    camera_size: tuple[int, int] = (320, 240)
+    success_score: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
+        if self.seconds is not None and not (np.isfinite(self.seconds) and self.seconds > 0):
+            raise ConfigError(f"--seconds must be a positive number, got {self.seconds}")
+
+
+def _sensor_key(arm: str, profile: str) -> str:
+    return f"{arm}_{profile.replace('-', '_')}"
+
+
+def _clock_of(robot: Any) -> Callable[[], int]:
+    return lambda: robot.time_ns
+
+
+def record_sim_episodes(
+    config: SimRecordConfig, *, on_episode: Callable[[EpisodeInfo], None] | None = None
+) -> list[EpisodeInfo]:
+    """Record ``config.episodes`` simulated episodes; returns what each wrote."""
+    import tactar.sim  # noqa: F401  - sets MUJOCO_GL before mujoco loads
+    from tactar.sim import SimCamera, SimRobot, SimTactileSensor
+    from tactar.sim.tasks import make_task
+    from tactar.sim.tasks._base import EXPERT_HZ
+
+    infos = []
+    for k in range(config.episodes):
+        seed = config.seed + k
+        task = make_task(config.task, variation=config.variation, seed=seed)
+        robot = SimRobot(task.scene(), seed=seed)
+        task.attach(robot)
+        robot.connect()
+        sensors: dict[str, Any] = {}
+        cameras: dict[str, Any] = {}
+        try:
+            if config.tactile:
+                for arm in robot.arm_names:
+                    for j, side in enumerate("ab"):
+                        s = SimTactileSensor(
+                            robot,
+                            arm,
+                            side,
+                            render_images=config.tactile_images,
+                            seed=seed * 16 + j,
+                        )
+                        s.attach()
+                        sensors[_sensor_key(arm, s.profile.name)] = s
+            if config.cameras:
+                w, h = config.camera_size
+                names = [f"{a}/wrist" for a in robot.arm_names]
+                if robot.scene.external_camera:
+                    names.append("external")
+                for name in names:
+                    cam = SimCamera(robot, name, width=w, height=h, fps=config.camera_fps)
+                    cam.open()
+                    cameras[name.replace("/", "_")] = cam
+            rec_cfg = RecorderConfig(
+                out_dir=config.out_dir,
+                task=config.task,
+                overflow="wait",
+                sensors={n: SensorInfo(s.profile.name, s.arm) for n, s in sensors.items()},
+                cameras=tuple(cameras),
+            )
+            with Recorder(rec_cfg, clock=_clock_of(robot), clock_name="sim") as rec:
+                rec.start_episode(
+                    metadata={
+                        "source": "sim",
+                        "scripted": config.scripted,
+                        "variation": config.variation,
+                        "seed": seed,
+                        "robot": {"arms": list(robot.arm_names)},
+                    }
+                )
+                seconds = config.seconds if config.seconds is not None else task.default_seconds
+                _loop(task, robot, rec, sensors, cameras, config, seconds, EXPERT_HZ)
+                score = float(task.score())
+                label = "success" if score >= config.success_score else "failure"
+                info = rec.stop_episode(
+                    label, score=score, notes=f"scripted expert, task info {task.info()}"
+                )
+            assert info is not None
+            infos.append(info)
+            if on_episode is not None:
+                on_episode(info)
+        finally:
+            for cam in cameras.values():
+                cam.close()
+            for s in sensors.values():
+                s.detach()
+            robot.close()
+    return infos
+
+
+def _loop(
+    task: Any,
+    robot: Any,
+    rec: Recorder,
+    sensors: dict[str, Any],
+    cameras: dict[str, Any],
+    config: SimRecordConfig,
+    seconds: float,
+    expert_hz: float,
+) -> None:
+    n_ticks = max(1, round(seconds / robot.control_dt_s))
+    every = max(1, round(1.0 / (expert_hz * robot.control_dt_s)))
+    expert = task.expert(RecordingRobot(robot, rec, source="expert")) if config.scripted else None
+    state_period = round(1e9 / config.state_hz)
+    joint_period = round(1e9 / 30.0)
+    next_joints = robot.time_ns
+    joint_names = {
+        a: [f"{a}/joint{i}" for i in range(1, 8)] + [f"{a}/finger_a", f"{a}/finger_b"]
+        for a in robot.arm_names
+    }
+    joint_adr = {
+        a: [robot.model.joint(n).qposadr[0] for n in names] for a, names in joint_names.items()
+    }
+    next_state = robot.time_ns
+    seen_tactile = {n: -1 for n in sensors}
+    seen_camera = {n: 0 for n in cameras}
+    events = {"first_contact": False, "perturbation": False}
+    for k in range(n_ticks):
+        if expert is not None and k % every == 0:
+            try:
+                next(expert)
+            except StopIteration:
+                expert = None
+        robot.step()
+        t = robot.time_ns
+        if t >= next_state:
+            next_state += state_period
+            for arm in robot.arm_names:
+                rec.write_arm_state(arm, robot.get_state(arm))
+        if t >= next_joints:
+            next_joints += joint_period
+            for arm in robot.arm_names:
+                rec.write_joint_state(arm, joint_names[arm], robot.data.qpos[joint_adr[arm]], t)
+        for name, s in sensors.items():
+            sample = s.latest
+            if sample is not None and sample.index != seen_tactile[name]:
+                seen_tactile[name] = sample.index
+                n = sample.reference_px.shape[0]
+                frame = MarkerFrame(
+                    time_ns=sample.time_ns,
+                    index=sample.index,
+                    reference_px=sample.reference_px,
+                    flow_px=sample.flow_px,
+                    valid=np.ones(n, bool),
+                    inferred=np.zeros(n, bool),
+                    frame_valid=True,
+                    image_size=(s.profile.image_shape[1], s.profile.image_shape[0]),
+                )
+                rec.write_marker_frame(name, frame)
+                if sample.image is not None:
+                    from tactar.camera import Frame
+
+                    rec.write_image(
+                        name, Frame(sample.image, sample.time_ns, sample.index), tactile=True
+                    )
+        for name, cam in cameras.items():
+            if cam.frame_count > seen_camera[name]:
+                seen_camera[name] = cam.frame_count
+                frame = cam.read()
+                if frame is not None:
+                    rec.write_image(name, frame)
+        if not events["first_contact"] and task.first_contact_s is not None:
+            events["first_contact"] = True
+            rec.write_event("first_contact", {"time_s": task.first_contact_s})
+        if not events["perturbation"] and task.perturbed_at_s is not None:
+            events["perturbation"] = True
+            rec.write_event(
+                "perturbation", {"time_s": task.perturbed_at_s, "variation": config.variation}
+            )

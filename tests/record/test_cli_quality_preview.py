@@ -1,0 +1,226 @@
+"""The command line, the force-stability figure and the viser previews, on real files."""
+
+from __future__ import annotations
+
+import json
+import socket
+import struct
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from tactar.geometry import Transform, wxyz_to_xyzw
+from tactar.record import load_episode
+from tactar.record._quality import force_stability, rolling_std
+from tests.conftest import REPO, tactar_command
+from tests.record.record_helpers import arm_force, arm_position, write_episode
+
+
+def _run(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*tactar_command(), *args], capture_output=True, text=True, cwd=cwd, timeout=120
+    )
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("rec")
+    write_episode(d, seconds=2.0, task="peel", label="success")
+    return d
+
+
+def test_rolling_std_values() -> None:
+    assert np.all(rolling_std(np.full(30, 4.0), 10)[9:] == 0.0)
+    alt = np.tile([1.0, -1.0], 15)
+    rs = rolling_std(alt, 10)
+    assert np.isnan(rs[:9]).all() and np.allclose(rs[9:], 1.0)
+
+
+def test_force_stability_of_a_recorded_episode(folder: Path) -> None:
+    ep = load_episode(next(folder.glob("*.mcap")), images=False)
+    stab = force_stability(ep)
+    t_ns = (stab.time_s * 1e9).round().astype(np.int64) + int(ep.arms["main"].time_ns[0])
+    np.testing.assert_allclose(stab.force_n, arm_force(t_ns), atol=1e-6)
+    expected = rolling_std(arm_force(t_ns), 10)
+    np.testing.assert_allclose(stab.rolling_std_n[9:], expected[9:], atol=1e-6)
+    assert stab.contact_fraction == 1.0 and 0.3 < stab.mean_std_n < 2.0
+
+
+def test_cli_list_show_export(folder: Path, tmp_path: Path) -> None:
+    listed = _run("recordings", "list", str(folder))
+    assert listed.returncode == 0, listed.stderr
+    name = next(folder.glob("*.mcap")).name.removesuffix(".mcap")
+    for text in (name, "peel", "success", "left", "cam:wrist", "2.0 s"):
+        assert text in listed.stdout, text
+    png = tmp_path / "force.png"
+    shown = _run(
+        "recordings", "show", str(next(folder.glob("*.mcap"))), "--plot", str(png), "--json"
+    )
+    assert shown.returncode == 0, shown.stderr
+    facts = json.loads(shown.stdout)
+    assert facts["task"] == "peel" and facts["label"] == "success"
+    assert facts["force_rolling_std"]["window_steps"] == 10
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    out = tmp_path / "x.zarr"
+    exported = _run("export", str(folder), "--to", "zarr", "--out", str(out), "--no-progress")
+    assert exported.returncode == 0, exported.stderr
+    assert "no gaps" in exported.stdout and "data/wrist_img" in exported.stdout
+    assert zarr.open_group(str(out), mode="r")["data/action"].shape[1] == 10
+    again = _run("export", str(folder), "--out", str(out), "--no-progress")
+    assert again.returncode == 2 and "exists" in again.stderr
+    lerobot = _run("export", str(folder), "--to", "lerobot", "--out", str(tmp_path / "l"))
+    assert lerobot.returncode == 2 and "not supported yet" in lerobot.stderr
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    nothing = _run("export", str(empty), "--out", str(tmp_path / "e.zarr"))
+    assert nothing.returncode == 2 and "no episodes" in nothing.stderr
+
+
+def test_cli_record_sim_scripted_then_export(tmp_path: Path) -> None:
+    out = tmp_path / "sim"
+    rec = _run(
+        "record",
+        "--sim",
+        "--task",
+        "wipe",
+        "--scripted",
+        "--episodes",
+        "2",
+        "--seconds",
+        "1.0",
+        "--out",
+        str(out),
+        "--json",
+    )
+    assert rec.returncode == 0, rec.stderr
+    rows = json.loads(rec.stdout.strip().splitlines()[-1])
+    assert len(rows) == 2 and all(r["dropped"] == 0 for r in rows)
+    ep = load_episode(rows[0]["path"])
+    assert ep.metadata["clock"] == "sim" and ep.metadata["source"] == "sim"
+    cmd = ep.commands["main"]  # the expert's commands, not only the measured states
+    assert np.isfinite(cmd.gripper_width_m[0]) and np.isfinite(cmd.position_m[:, 0]).sum() >= 5
+    assert {"main_gelsight_mini", "main_mctac_5x5"} == set(ep.markers)
+    assert "main_wrist" in ep.cameras
+    assert ep.joints["main"].position.shape[1] == 9
+    assert ep.end is not None and "score" in ep.end
+    exported = _run("export", str(out), "--out", str(tmp_path / "sim.zarr"), "--no-progress")
+    assert exported.returncode == 0, exported.stderr
+    root = zarr.open_group(str(tmp_path / "sim.zarr"), mode="r")
+    assert root["meta/episode_ends"].shape == (2,)
+    assert root["data/main_mctac_5x5_marker_offset"].shape[1:] == (25, 2)
+    live = _run("record", "--task", "wipe")
+    assert live.returncode == 2 and "tactar serve" in live.stderr
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_playback_draws_the_recorded_state(folder: Path) -> None:
+    import viser
+
+    from tactar.preview import Playback
+
+    ep = load_episode(next(folder.glob("*.mcap")), tactile_images=True)
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        pb = Playback(ep, server)
+        k = pb.show_time(1.0)
+        assert pb.shown_index == k
+        t = pb.times_ns[k]
+        np.testing.assert_allclose(pb.arms["main"].tcp.position, arm_position(t), atol=2e-4)
+        assert pb.arms["main"].arrow_sensors == ["left"]
+        assert set(pb.images) == {"wrist", "left"}
+        assert pb.arms["main"].target.visible
+    finally:
+        server.stop()
+
+
+def test_playback_of_a_sim_episode_draws_robot_bodies(tmp_path: Path) -> None:
+    import viser
+
+    from tactar.preview import Playback
+    from tactar.record._sim import SimRecordConfig, record_sim_episodes
+
+    (info,) = record_sim_episodes(
+        SimRecordConfig(
+            episodes=1, out_dir=tmp_path, seconds=0.5, cameras=False, tactile_images=False
+        )
+    )
+    ep = load_episode(info.path)
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        pb = Playback(ep, server)
+        assert pb.bodies is not None and len(pb.bodies.frames) >= 10
+        pb.show(len(pb.times_ns) - 1)
+        # the hand body follows the recorded joints: it sits just above the recorded TCP
+        hand = pb.bodies.body_position("main/hand")
+        tcp = ep.arms["main"].position_m[-1]
+        assert np.linalg.norm(hand - tcp) < 0.15
+    finally:
+        server.stop()
+
+
+def test_live_preview_applies_server_messages() -> None:
+    import viser
+
+    from tactar.preview import LivePreview
+
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        live = LivePreview("http://127.0.0.1:1", server)
+        T_xr_world = Transform(
+            position=np.array([0.1, 1.0, -0.5]), quat_wxyz=np.array([0.5, -0.5, -0.5, 0.5])
+        )
+        wire = {
+            "position": T_xr_world.position.tolist(),
+            "quaternion_xyzw": wxyz_to_xyzw(T_xr_world.quat_wxyz).tolist(),
+        }
+        live.handle(
+            json.dumps(
+                {
+                    "type": "welcome",
+                    "arms": [{"name": "main"}],
+                    "T_xr_world": wire,
+                    "sensors": [{"name": "gel", "arm": "main"}],
+                    "role": "watch",
+                }
+            )
+        )
+        T_world_tcp = Transform(position=np.array([0.45, -0.1, 0.25]))
+        T_xr_tcp = T_xr_world @ T_world_tcp
+        live.handle(
+            json.dumps(
+                {
+                    "type": "state",
+                    "arms": {
+                        "main": {
+                            "T_xr_tcp": {
+                                "position": T_xr_tcp.position.tolist(),
+                                "quaternion_xyzw": wxyz_to_xyzw(T_xr_tcp.quat_wxyz).tolist(),
+                            }
+                        }
+                    },
+                    "recording": {"state": "recording", "saved": 2, "elapsed_s": 1.5},
+                }
+            )
+        )
+        np.testing.assert_allclose(live.arms["main"].tcp.position, T_world_tcp.position, atol=1e-9)
+        assert "recording" in live.status.content
+        name = b"gel"
+        arrows = np.arange(14, dtype=np.float32).reshape(2, 7) / 100
+        frame = (
+            struct.pack("<4sBBHqqII", b"TACT", 1, 1, len(name), 1, 2, 3, 2)
+            + name
+            + b"\0"
+            + arrows.tobytes()
+        )
+        live.handle(frame)
+        assert live.arms["main"].arrow_sensors == ["gel"]
+    finally:
+        server.stop()
