@@ -71,7 +71,9 @@ def track(
 def pca_fit(
     inputs: Annotated[
         list[Path] | None,
-        typer.Argument(metavar="INPUTS", help="flow.npz files, videos or image folders"),
+        typer.Argument(
+            metavar="INPUTS", help="flow.npz files, videos, image folders, recordings (.mcap)"
+        ),
     ] = None,
     sensor: SensorOpt = "gelsight-mini",
     d: Annotated[int, typer.Option("-d", help="number of components")] = 15,

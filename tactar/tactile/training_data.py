@@ -15,6 +15,33 @@ from tactar.tactile.offline import load_flow, track_frames, track_input
 from tactar.tactile.track import TrackerConfig
 
 
+def _expand(inputs: Sequence[Path]) -> list[Path]:
+    """Folders of recordings become their episode files; other paths stay as given."""
+    out: list[Path] = []
+    for path in map(Path, inputs):
+        episodes = sorted(path.glob("*.mcap")) if path.is_dir() else []
+        out.extend(episodes or [path])
+    return out
+
+
+def _recording_flows(path: Path, profile: SensorProfile) -> list[NDArray[np.float64]]:
+    """Marker flow of every sensor of ``profile`` in one recorded episode."""
+    from tactar.record import load_episode
+
+    assert profile.markers is not None
+    episode = load_episode(path, images=False)
+    sensors = episode.metadata.get("sensors", {})
+    flows = [
+        track.flow_px[track.frame_valid].astype(np.float64)
+        for name, track in episode.markers.items()
+        if sensors.get(name, {}).get("profile", profile.name) == profile.name
+        and track.flow_px.shape[1] == profile.markers.count
+    ]
+    if not flows:
+        raise InputError(f"{path}: no {profile.name} marker stream in this recording")
+    return flows
+
+
 def collect_flows(
     profile: SensorProfile,
     inputs: Sequence[Path],
@@ -22,12 +49,18 @@ def collect_flows(
     synthetic_sequences: int = 0,
     seed: int = 0,
 ) -> NDArray[np.float64]:
-    """(M, N, 2) pixel flow pooled over every valid frame of every input."""
+    """(M, N, 2) pixel flow pooled over every valid frame of every input.
+
+    Inputs are ``flow.npz`` files, videos, image folders, recorded episodes (``.mcap``)
+    or folders of episodes.
+    """
     assert profile.markers is not None
     pooled: list[NDArray[np.float64]] = []
     config = TrackerConfig(auto_rezero_s=None)
-    for path in inputs:
-        path = Path(path)
+    for path in _expand(inputs):
+        if path.suffix == ".mcap" or path.name.endswith(".mcap.part"):
+            pooled.extend(_recording_flows(path, profile))
+            continue
         if path.suffix == ".npz":
             data = load_flow(path)
             flow, ok = data["flow"], data.get("frame_valid", np.ones(data["flow"].shape[0], bool))

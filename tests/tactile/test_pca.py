@@ -70,3 +70,46 @@ def test_shipped_default_is_fitted_on_the_simulated_sensor(sensor):
     residual = pca.inverse_transform(pca.transform(held_out)) - held_out
     # 15 components keep more than half of the energy of unseen simulated pokes
     assert np.sum(residual**2) < 0.5 * np.sum(held_out**2)
+
+
+def test_pca_fit_reads_recorded_episodes(tmp_path):
+    """`tactar pca fit` on a recordings folder pools the sensor's recorded marker flow."""
+    import subprocess
+
+    from tactar.record import Recorder, RecorderConfig, SensorInfo
+    from tactar.tactile import MarkerTracker
+    from tests.conftest import tactar_command
+
+    profile = load_profile("gelsight-mini")
+    config = RecorderConfig(
+        out_dir=tmp_path / "recordings",
+        task="poke",
+        sensors={"left": SensorInfo(profile="gelsight-mini", arm="main")},
+    )
+    with Recorder(config) as recorder:
+        for seed in range(2):
+            recorder.start_episode()
+            tracker = MarkerTracker(profile)
+            seq = synthetic_sequence(profile, "poke", seed=seed, n_frames=30)
+            for t, image in enumerate(seq.images):
+                recorder.write_marker_frame("left", tracker.update(image, time_ns=t * 40_000_000))
+            recorder.stop_episode("success")
+    out = tmp_path / "pca.npz"
+    result = subprocess.run(
+        [
+            *tactar_command(),
+            "pca",
+            "fit",
+            str(tmp_path / "recordings"),
+            "-d",
+            "4",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "on 60 frames x 63 markers" in result.stdout
+    assert TactilePCA.load(out).n_components == 4
