@@ -110,14 +110,15 @@ _MICRO_JS = """(n) => {
 }"""
 
 
-def _work_phase(browser, base: str, duration_s: float) -> dict[str, object]:
+def _work_phase(browser, base: str, duration_s: float, heap_round_frames: int,
+                ) -> dict[str, object]:
     page = browser.new_page(viewport={"width": 960, "height": 640})
     try:
         _enter_ar(page, f"{base}/?emulate=quest3&offline=1")
         isolated = page.evaluate("crossOriginIsolated")
         page.evaluate("tactar.benchSetup({arms: ['left', 'right'], markers: 63})")
         cdp = page.context.new_cdp_session(page)
-        page.wait_for_timeout(1000)  # warm up: JIT, first uploads
+        page.wait_for_timeout(min(1000, 500 + 100 * duration_s))  # warm up: JIT, uploads
         page.evaluate("tactar.resetStats()")
         frames0 = page.evaluate("tactar.stats().xrFrames")
         heap0 = _heap_after_gc(cdp)
@@ -130,12 +131,12 @@ def _work_phase(browser, base: str, duration_s: float) -> dict[str, object]:
         micro = page.evaluate(_MICRO_JS, 2000)
         # retained growth: many applies between two collections, after a warm-up round
         run = "(n) => { for (let i = 0; i < n; i++) tactar.benchFrame(); }"
-        page.evaluate(run, HEAP_ROUND_FRAMES)
+        page.evaluate(run, heap_round_frames)
         per_frame = []
         for _ in range(HEAP_ROUNDS):
             before = _heap_after_gc(cdp)
-            page.evaluate(run, HEAP_ROUND_FRAMES)
-            per_frame.append((_heap_after_gc(cdp) - before) / HEAP_ROUND_FRAMES)
+            page.evaluate(run, heap_round_frames)
+            per_frame.append((_heap_after_gc(cdp) - before) / heap_round_frames)
         per_frame.sort()
         arrows = page.evaluate("tactar.arrowCount()")
         errors = stats["loopErrors"]
@@ -239,9 +240,12 @@ def _uplink_phase(browser, duration_s: float) -> dict[str, object]:
 
 
 def run_web_benchmark(*, duration_s: float = 5.0, uplink: bool = True,
-                      web_dir: Path = WEB_DIR, browser=None) -> dict[str, object]:
+                      heap_round_frames: int = HEAP_ROUND_FRAMES, web_dir: Path = WEB_DIR,
+                      browser=None) -> dict[str, object]:
     """Measure and print the WebXR page figures; returns them as a dict.
 
+    ``duration_s``: length of each measured run (render loop, uplink);
+    ``heap_round_frames``: applies between two garbage collections per heap round;
     ``browser``: a Playwright (sync) Chromium browser to reuse; by default one is launched.
     """
     chromium = _check_ready(web_dir)
@@ -249,7 +253,7 @@ def run_web_benchmark(*, duration_s: float = 5.0, uplink: bool = True,
 
     def measure(b) -> None:
         with _static_server(web_dir) as base:
-            results["work"] = _work_phase(b, base, duration_s)
+            results["work"] = _work_phase(b, base, duration_s, heap_round_frames)
         if uplink:
             results["uplink"] = _uplink_phase(b, duration_s)
 
@@ -274,7 +278,7 @@ def run_web_benchmark(*, duration_s: float = 5.0, uplink: bool = True,
                work["frame_js_in_loop_ms"]["median"], TARGET_WORK_MEDIAN_MS, "ms"),
         Figure("apply, tight loop of benchFrame(), median", work["apply_tight_loop_ms"]["median"],
                TARGET_WORK_MEDIAN_MS, "ms"),
-        Figure(f"heap retained per applied frame (GC, {HEAP_ROUND_FRAMES} frames)",
+        Figure(f"heap retained per applied frame (GC, {heap_round_frames} frames)",
                work["heap_retained_bytes_per_frame"], HEAP_GROWTH_TARGET_BYTES_PER_FRAME, "B"),
     ]
     print(f"web page benchmark ({work['xr_frames']} XR frames at {work['xr_fps']:.0f} fps in "

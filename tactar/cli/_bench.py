@@ -28,4 +28,47 @@ def register(app: typer.Typer) -> None:
 
         _emit(run_tactile_benchmark(frames=frames), as_json)
 
+    @bench.command("sim")
+    def sim(
+        seconds: Annotated[float, typer.Option(help="simulated seconds per run")] = 8.0,
+        all_variations: Annotated[bool, typer.Option(help="also score perturbed runs")] = False,
+        as_json: JsonOpt = False,
+    ) -> None:
+        """Simulator: real-time factor with/without rendering, tactile synthesis, expert scores."""
+        from tactar.sim.bench import run_sim_benchmark
+
+        _emit(run_sim_benchmark(seconds=seconds, all_variations=all_variations), as_json)
+
+    @bench.command("server")
+    def server(
+        duration_s: Annotated[float, typer.Option(help="measured seconds")] = 8.0,
+        viewers: Annotated[int, typer.Option(help="watching clients")] = 10,
+        as_json: JsonOpt = False,
+    ) -> None:
+        """Server on loopback: sensor-to-client latency and load with many viewers."""
+        from tactar.server.bench import run_server_benchmark
+
+        _emit(run_server_benchmark(duration_s=duration_s, viewers=viewers), as_json)
+
+    @bench.command("web")
+    def web(
+        duration_s: Annotated[float, typer.Option(help="measured seconds per run")] = 5.0,
+        as_json: JsonOpt = False,
+    ) -> None:
+        """WebXR page in headless Chromium: per-frame JS work, heap growth, uplink rate."""
+        from tactar.web_bench import run_web_benchmark
+
+        _emit(run_web_benchmark(duration_s=duration_s), as_json)
+
+    @bench.command("record")
+    def record(
+        duration_s: Annotated[float, typer.Option(help="recording seconds")] = 10.0,
+        export_seconds: Annotated[float, typer.Option(help="episode length to export")] = 30.0,
+        as_json: JsonOpt = False,
+    ) -> None:
+        """Recorder drops and writer CPU; zarr export speed."""
+        from tactar.record.bench import run_record_benchmark
+
+        _emit(run_record_benchmark(duration_s=duration_s, export_seconds=export_seconds), as_json)
+
     app.add_typer(bench, name="bench")

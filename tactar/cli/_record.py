@@ -157,6 +157,7 @@ def register(app: typer.Typer) -> None:
         """
         from tactar.record import load_episode
         from tactar.record._quality import force_stability, plot_force_stability
+        from tactar.record._summary import topic_counts
 
         ep = load_episode(file, images=False)
         stab = force_stability(ep, arm, rate_hz=rate, window=window)
@@ -178,7 +179,7 @@ def register(app: typer.Typer) -> None:
             "sensors": ep.sensors,
             "cameras": sorted(ep.cameras),
             "arms": sorted(ep.arms),
-            "streams": ep.counts,
+            "streams": topic_counts(file) or ep.counts,
             "software": ep.metadata.get("software"),
             "force_rolling_std": {
                 "arm": stab.arm,
@@ -207,7 +208,7 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"  score: {ep.end.get('score', '-')}  dropped: {ep.end.get('dropped', {})}")
         span = max(ep.duration_s, 1e-9)
         typer.echo("  streams:")
-        for topic, n in sorted(ep.counts.items()):
+        for topic, n in sorted((topic_counts(file) or ep.counts).items()):
             typer.echo(f"    {topic:40s} {n:7d}  {n / span:7.1f} Hz")
         typer.echo(
             f"  contact force rolling std ({window} steps at {rate:g} Hz, arm {stab.arm}): "

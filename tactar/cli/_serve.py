@@ -34,6 +34,12 @@ def serve_command(
     config: Annotated[
         Path | None, typer.Option("--config", help="TOML file of serve settings")
     ] = None,
+    record_dir: Annotated[
+        Path | None, typer.Option(help="where episodes go (default: recordings/)")
+    ] = None,
+    no_record: Annotated[
+        bool, typer.Option("--no-record", help="do not record episodes (A/B do nothing)")
+    ] = False,
     no_qr: Annotated[bool, typer.Option("--no-qr", help="do not draw the QR code")] = False,
 ) -> None:
     """Start the teleoperation server and print the URL to open on the Quest 3."""
@@ -49,6 +55,8 @@ def serve_command(
         sim=sim,
         bimanual=bimanual or None,
         task=task,
+        record_dir=record_dir,
+        record=False if no_record else None,
     )
     robot = "simulated arm" if settings.use_sim else "configured sensors"
 

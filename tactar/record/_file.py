@@ -9,6 +9,7 @@ it to ``<name>.mcap``. A killed process leaves the ``.part`` file, whose complet
 from __future__ import annotations
 
 import json
+import logging
 import os
 import time
 from collections import Counter
@@ -20,7 +21,10 @@ from mcap.writer import CompressionType, Writer
 
 from tactar.record._schemas import FORMAT, SCHEMA_BYTES
 
+log = logging.getLogger("tactar.record")
+
 PART_SUFFIX = ".part"
+CLOCK_MISMATCH_NS = 60_000_000_000
 EPISODE_META = "tactar.episode"
 END_META = "tactar.episode_end"
 
@@ -73,6 +77,7 @@ class EpisodeFile:
         self.first_ns: int | None = None
         self.last_ns: int | None = None
         self._last_flush = time.monotonic()
+        self._warned = False
 
     def add_metadata(self, name: str, values: dict[str, Any]) -> None:
         self.writer.add_metadata(name, meta_strings(values))
@@ -92,6 +97,14 @@ class EpisodeFile:
 
     def add(self, topic: str, schema: str, data: bytes, *, log_ns: int, publish_ns: int) -> None:
         cid = self._channel(topic, schema)
+        if not self._warned and abs(int(log_ns) - int(publish_ns)) > CLOCK_MISMATCH_NS:
+            self._warned = True  # once per file
+            log.warning(
+                "%s: capture time %.1f s away from the recorder clock: are the sensors and "
+                "the recorder on one clock (Recorder(clock=...) for the simulator)?",
+                topic,
+                (int(log_ns) - int(publish_ns)) * 1e-9,
+            )
         log_ns = max(int(log_ns), 0)
         self.writer.add_message(
             cid,

@@ -96,6 +96,19 @@ def summarize(path: str | Path) -> RecordingSummary:
     )
 
 
+def topic_counts(path: str | Path) -> dict[str, int] | None:
+    """Messages per topic from a finished file's summary (None when unfinished)."""
+    path = Path(path)
+    if not is_complete(path):
+        return None
+    with open(path, "rb") as fh:
+        summary = SeekingReader(fh).get_summary()
+    if summary is None or summary.statistics is None:
+        return None
+    counts = summary.statistics.channel_message_counts
+    return {c.topic: int(counts.get(cid, 0)) for cid, c in summary.channels.items()}
+
+
 def list_recordings(folder: str | Path = "recordings") -> list[RecordingSummary]:
     """Every ``*.mcap`` and ``*.mcap.part`` of ``folder`` (not ``discarded/``), by name."""
     folder = Path(folder)

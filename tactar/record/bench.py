@@ -183,10 +183,12 @@ def write_synthetic_episode(
         fsync=False,
         sensors={s: SensorInfo("gelsight-mini") for s in sensors},
     )
-    with Recorder(cfg) as rec:
+    now = {"t": 1_000_000_000}
+    with Recorder(cfg, clock=lambda: now["t"], clock_name="synthetic") as rec:
         rec.start_episode()
         for k in range(int(seconds * 120)):
             t = 1_000_000_000 + k * 1_000_000_000 // 120
+            now["t"] = t
             st = _arm_state(t)
             rec.write_arm_state("main", st)
             rec.write_command("main", st.T_world_tcp, 0.03, t)

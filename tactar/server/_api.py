@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, Request
@@ -21,18 +22,29 @@ CoreDep = Annotated[ServerCore, Depends(get_core)]
 router = APIRouter(prefix="/api", tags=["api"])
 
 
+_CONTROL_TIMEOUT_S = 5.0
+
+
+async def _on_control(core: ServerCore, fn: Callable[[], object]) -> object:
+    """Run ``fn`` on the control thread (it owns the robot and the teleop state)."""
+    return await asyncio.wait_for(asyncio.wrap_future(core.control.call(fn)), _CONTROL_TIMEOUT_S)
+
+
 @router.get("/health")
 async def health(core: CoreDep) -> JSONResponse:
-    """200 once the robot, sensors and streams are running; 503 before."""
-    if not core.ready:
-        return JSONResponse({"status": "starting", "schema": SCHEMA_VERSION}, status_code=503)
+    """200 once the robot, sensors and streams are running; 503 otherwise."""
+    if not core.ready or not core.control.alive:
+        return JSONResponse({"status": "not ready", "schema": SCHEMA_VERSION}, status_code=503)
     return JSONResponse({"status": "ok", "schema": SCHEMA_VERSION})
 
 
-@router.get("/state")
-async def state(core: CoreDep) -> dict[str, object]:
+@router.get("/state", response_model=None)
+async def state(core: CoreDep) -> dict[str, object] | JSONResponse:
     """Arms (robot world frame, quaternion w,x,y,z), sensors, recording, clients, errors."""
-    return await asyncio.wrap_future(core.control.call(core.api_state))
+    try:
+        return await _on_control(core, core.api_state)  # type: ignore[return-value]
+    except (TimeoutError, RuntimeError) as exc:
+        return JSONResponse({"error": f"control thread busy: {exc!r}"}, status_code=503)
 
 
 @router.get("/protocol")
@@ -40,7 +52,7 @@ async def protocol(core: CoreDep) -> JSONResponse:
     """The schema version and the client-independent part of ``welcome``."""
     import json
 
-    info = await asyncio.wrap_future(core.control.call(core.rig_info))
+    info: dict[str, object] = await _on_control(core, core.rig_info)  # type: ignore[assignment]
     body = {"schema": SCHEMA_VERSION}
     for key, value in info.items():
         if isinstance(value, list):

@@ -13,10 +13,22 @@ log = logging.getLogger("tactar.server")
 
 
 def build_rig(settings: ServeSettings) -> Rig:
-    """The simulated arm(s) with their sensors, or the robot with the configured sensors."""
-    if settings.use_sim:
-        return _sim_rig(settings)
-    return _real_rig(settings)
+    """The simulated arm(s) with their sensors, or the robot with the configured sensors,
+    with the episode recorder attached unless ``settings.record`` is off."""
+    rig = _sim_rig(settings) if settings.use_sim else _real_rig(settings)
+    if settings.record:
+        from tactar.server._recording import attach_recorder
+
+        robot = rig.robot
+        sim_clock = settings.use_sim and hasattr(robot, "time_ns")
+        attach_recorder(
+            rig,
+            out_dir=settings.record_dir,
+            task=settings.task or "teleop",
+            clock=(lambda: robot.time_ns) if sim_clock else None,  # type: ignore[attr-defined]
+            clock_name="sim" if sim_clock else "monotonic",
+        )
+    return rig
 
 
 def _camera_feed(source: object, name: str, settings: ServeSettings) -> CameraFeed:

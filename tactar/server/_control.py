@@ -62,6 +62,10 @@ class ControlThread:
         return fut
 
     @property
+    def alive(self) -> bool:
+        return self._thread.is_alive() and not self._stop.is_set()
+
+    @property
     def is_control_thread(self) -> bool:
         return threading.current_thread() is self._thread
 

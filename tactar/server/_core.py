@@ -11,6 +11,7 @@ frames themselves. Whatever goes to a client is handed to the loop with
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import functools
 import logging
@@ -113,6 +114,10 @@ class ServerCore:
         self._started_ns = time.monotonic_ns()
         self._clients: dict[int, Client] = {}  # control thread's view of the connections
         self.control = ControlThread(self.tick, period_s=1.0 / settings.streams.state_hz)
+        # starting / finalising an episode file can take a while: never on the control thread
+        self._recorder_worker = concurrent.futures.ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="tactar-episode"
+        )
 
     # ------------------------------------------------------------------ lifetime
 
@@ -135,6 +140,7 @@ class ServerCore:
                 timeout=5.0,
             )
         await asyncio.to_thread(self.control.stop)
+        await asyncio.to_thread(self._recorder_worker.shutdown, wait=True)
         for client in list(self.hub.clients.values()):
             self.hub.remove(client)
         await asyncio.to_thread(self.rig.close)
@@ -303,6 +309,14 @@ class ServerCore:
             return
         self._echo = (msg.seq, msg.t_client_ms, now)
         self.teleop.update(hands, now)
+        listener = self.rig.controller_listener
+        if listener is not None:
+            for name, sample in hands.items():
+                if sample.tracked:
+                    arm = next((a for a in self.robot.arm_names
+                                if self.teleop.hand_of(a) == name), None)
+                    engaged = arm is not None and self.teleop.status(arm).engaged
+                    listener(name, sample, engaged)
 
     def _hand_sample(self, hand: m.Hand) -> HandSample:
         buttons = frozenset(k for k, v in hand.buttons.model_dump().items() if v)
@@ -379,11 +393,17 @@ class ServerCore:
             self._event("tactile_reset", {"sensors": names})
 
     def _recorder(self, what: str) -> None:
-        try:
-            getattr(self.rig.recorder, what)()
-        except Exception as exc:
-            log.error("recorder %s failed: %s", what, exc)
-        self._event("recording", self.recording_status().model_dump())
+        """Start / stop / discard an episode on the episode worker, then tell everyone."""
+
+        def run() -> None:
+            try:
+                getattr(self.rig.recorder, what)()
+            except Exception as exc:
+                log.error("recorder %s failed: %s", what, exc)
+            self._event("recording", self.recording_status().model_dump())
+
+        with contextlib.suppress(RuntimeError):  # shutting down
+            self._recorder_worker.submit(run)
 
     def recording_status(self) -> m.RecordingStatus:
         try:
@@ -557,6 +577,7 @@ class ServerCore:
                 for c in list(self._clients.values())
             ],
             "errors": dict(self.errors),
+            "uplink_overflow": self.control.dropped,
             "calibration": {
                 "T_xr_world": self.calibration.T_xr_world.to_dict(),
                 "default": self.calibration.is_default,

@@ -24,6 +24,7 @@ from tactar.robot import Robot
 from tactar.tactile._profile import SensorProfile
 from tactar.tactile._types import ArrowField, MarkerFrame
 from tactar.tactile.baseline import DisplayBaseline
+from tactar.teleop import HandSample
 
 log = logging.getLogger("tactar.server")
 
@@ -139,6 +140,8 @@ class CameraFeed:
         self.max_width_px = int(max_width_px)
         self.frames = 0
         self.errors = 0
+        self.listeners: list[Callable[[int, int, bytes], None]] = []
+        """Also called with every JPEG (``(time_ns, index, jpeg)``), e.g. the recorder."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -190,7 +193,10 @@ class CameraFeed:
             if now >= next_t - slack_s:
                 next_t = max(next_t + period_s, now - slack_s)
                 try:
-                    publish(frame.time_ns, frame.index, self._encode(frame.image))
+                    jpeg = self._encode(frame.image)
+                    publish(frame.time_ns, frame.index, jpeg)
+                    for listener in self.listeners:
+                        listener(frame.time_ns, frame.index, jpeg)
                     self.frames += 1
                 except Exception as exc:
                     log.warning("camera %s frame dropped: %s", self.name, exc)
@@ -266,7 +272,9 @@ class Rig:
         cameras: image streams for the page.
         recorder: what A / B drive.
         wrench_profile: force profile (``ft-6axis``) for the per-arm wrench arrow, or None.
-        on_open / on_close: extra hooks (start / stop a simulator thread).
+        on_open / on_close: extra hooks (start / stop a simulator thread, the recorder).
+        controller_listener: called on the control thread with every tracked controller
+            sample, ``(hand, sample, engaged)`` (the recorder's controller track).
     """
 
     robot: Robot
@@ -276,6 +284,7 @@ class Rig:
     wrench_profile: SensorProfile | None = None
     on_open: list[Callable[[], None]] = field(default_factory=list)
     on_close: list[Callable[[], None]] = field(default_factory=list)
+    controller_listener: Callable[[str, HandSample, bool], None] | None = None
 
     def open(self) -> None:
         self.robot.connect()

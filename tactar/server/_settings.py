@@ -62,6 +62,8 @@ class ServeSettings(_Strict):
     sim_cameras: bool = Field(default=True, description="simulated wrist cameras (sim only)")
     web_dir: Path | None = Field(default=None, description="None: the repository's web/")
     calibration_dir: Path = Path("calibration")
+    record: bool = Field(default=True, description="record episodes (A starts / stops)")
+    record_dir: Path = Path("recordings")
     config_dir: Path | None = Field(default=None, description="None: $XDG_CONFIG_HOME/tactar")
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "warning"
     sensors: list[SensorConfig] = Field(default_factory=list)

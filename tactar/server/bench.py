@@ -170,7 +170,8 @@ class _Stats:
         self.counts[key] = self.counts.get(key, 0) + 1
 
 
-def _on_message(raw: str | bytes, stats: _Stats, measuring: bool) -> None:
+def _on_message(raw: str | bytes, stats: _Stats, measuring: bool,
+                arm: dict[str, Any] | None = None) -> None:
     from tactar.server._messages import KIND_ARROWS, unpack_binary
 
     now = time.monotonic_ns()
@@ -189,6 +190,12 @@ def _on_message(raw: str | bytes, stats: _Stats, measuring: bool) -> None:
             stats.count("camera")
         return
     msg = json.loads(raw)
+    if arm is not None and msg.get("type") == "state":
+        main = msg["arms"]["main"]
+        if arm["engaged"] and not main["engaged"] and measuring:
+            arm["trips"] = arm.get("trips", 0) + 1
+            arm.setdefault("faults", []).append(main["fault"])
+        arm["engaged"] = main["engaged"]
     if not measuring:
         return
     stats.count(msg.get("type", "?"))
@@ -224,7 +231,10 @@ async def _load(port: int, token: str, pid: int, opts: dict[str, Any]) -> dict[s
     ctrl_stats = _Stats()
     slow_received = {"n": 0}
 
-    async def reader(ws: Any, stats: _Stats, slow: bool = False) -> None:
+    arm: dict[str, Any] = {"engaged": False}
+
+    async def reader(ws: Any, stats: _Stats, slow: bool = False,
+                     track: dict[str, Any] | None = None) -> None:
         try:
             while not stop.is_set():
                 raw = await ws.recv()
@@ -232,7 +242,7 @@ async def _load(port: int, token: str, pid: int, opts: dict[str, Any]) -> dict[s
                     slow_received["n"] += 1
                     await asyncio.sleep(opts["slow_read_s"])
                 else:
-                    _on_message(raw, stats, measuring["on"])
+                    _on_message(raw, stats, measuring["on"], track)
         except Exception:
             pass
 
@@ -246,13 +256,16 @@ async def _load(port: int, token: str, pid: int, opts: dict[str, Any]) -> dict[s
     async def controller() -> None:
         async with connect(f"{base}?token={token}", max_size=2**22) as ws:
             await ws.send(json.dumps({"type": "hello", "schema": 1, "client": "bench"}))
-            task = asyncio.create_task(reader(ws, ctrl_stats))
+            task = asyncio.create_task(reader(ws, ctrl_stats, track=arm))
             period = 1.0 / opts["uplink_hz"]
             seq = 0
+            released_at = -100
             next_t = time.monotonic()
             while not stop.is_set():
                 t = time.monotonic() - t0
-                grip = seq > 2
+                if seq > 60 and not arm["engaged"] and seq - released_at > 60:
+                    released_at = seq  # like an operator: let go of the grip, press again
+                grip = seq > 2 and seq != released_at
                 pos = [0.02 * math.cos(t), 1.0 + 0.02 * math.sin(t), -0.3]
                 frame = {"type": "xr_frame", "seq": seq, "t_client_ms": time.monotonic_ns() / 1e6,
                          "hands": {"right": {"tracked": True, "position": pos,
@@ -318,6 +331,8 @@ async def _load(port: int, token: str, pid: int, opts: dict[str, Any]) -> dict[s
                             "camera_all": rate("camera"), "wrench": rate("wrench")},
         "uplink_applied_hz": round((seqs[-1] - seqs[0]) / wall, 1) if len(seqs) > 1 else 0.0,
         "engaged_fraction": round(engaged_seen["n"] / max(1, engaged_seen["of"]), 3),
+        "clutch_trips": arm.get("trips", 0),
+        "clutch_trip_faults": sorted(set(arm.get("faults", []))),
         "max_pending": pending_max,
         "slow_client_dropped": slow_dropped["n"],
         "slow_client_received": slow_received["n"],

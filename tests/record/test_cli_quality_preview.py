@@ -70,13 +70,44 @@ def test_cli_list_show_export(folder: Path, tmp_path: Path) -> None:
     assert "no gaps" in exported.stdout and "data/wrist_img" in exported.stdout
     assert zarr.open_group(str(out), mode="r")["data/action"].shape[1] == 10
     again = _run("export", str(folder), "--out", str(out), "--no-progress")
-    assert again.returncode == 2 and "exists" in again.stderr
-    lerobot = _run("export", str(folder), "--to", "lerobot", "--out", str(tmp_path / "l"))
-    assert lerobot.returncode == 2 and "not supported yet" in lerobot.stderr
+    assert again.returncode == 2 and "exists" in again.stderr  # one line, exit code 2
+
+
+def _in_process(*args: str):
+    """The sub-commands of tactar.cli._record on a fresh app (errors stay exceptions)."""
+    import typer
+    from typer.testing import CliRunner
+
+    from tactar.cli import _record
+
+    app = typer.Typer()
+    _record.register(app)
+    return CliRunner().invoke(app, list(args))
+
+
+def test_cli_errors_are_clear(folder: Path, tmp_path: Path) -> None:
+    from tactar.errors import ConfigError
+    from tactar.export import ExportError
+
+    out = tmp_path / "x.zarr"
+    out.mkdir()
+    again = _in_process("export", str(folder), "--out", str(out), "--no-progress")
+    assert isinstance(again.exception, ExportError) and "exists" in str(again.exception)
+    lerobot = _in_process("export", str(folder), "--to", "lerobot", "--out", str(tmp_path / "l"))
+    assert isinstance(lerobot.exception, ConfigError)
+    assert "not supported yet" in str(lerobot.exception)
     empty = tmp_path / "empty"
     empty.mkdir()
-    nothing = _run("export", str(empty), "--out", str(tmp_path / "e.zarr"))
-    assert nothing.returncode == 2 and "no episodes" in nothing.stderr
+    nothing = _in_process("export", str(empty), "--out", str(tmp_path / "e.zarr"))
+    assert isinstance(nothing.exception, ExportError) and "no episodes" in str(nothing.exception)
+    size = _in_process(
+        "export", str(folder), "--out", str(tmp_path / "s.zarr"), "--image-size", "big"
+    )
+    assert isinstance(size.exception, ConfigError) and "240x320" in str(size.exception)
+    live = _in_process("record", "--task", "wipe")
+    assert isinstance(live.exception, ConfigError) and "tactar serve" in str(live.exception)
+    label = _in_process("recordings", "label", str(next(folder.glob("*.mcap"))), "great")
+    assert isinstance(label.exception, ConfigError) and "success" in str(label.exception)
 
 
 def test_cli_record_sim_scripted_then_export(tmp_path: Path) -> None:
@@ -111,8 +142,6 @@ def test_cli_record_sim_scripted_then_export(tmp_path: Path) -> None:
     root = zarr.open_group(str(tmp_path / "sim.zarr"), mode="r")
     assert root["meta/episode_ends"].shape == (2,)
     assert root["data/main_mctac_5x5_marker_offset"].shape[1:] == (25, 2)
-    live = _run("record", "--task", "wipe")
-    assert live.returncode == 2 and "tactar serve" in live.stderr
 
 
 def _free_port() -> int:

@@ -92,6 +92,7 @@ def make_settings(tmp_path: Path, **overrides: object) -> ServeSettings:
         "token": TOKEN,
         "web_dir": web,
         "calibration_dir": tmp_path / "calibration",
+        "record_dir": tmp_path / "recordings",
         "config_dir": tmp_path / "config",
     }
     data.update(overrides)

@@ -66,7 +66,8 @@ def test_tactar_serve_runs_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     port = _free_port()
     env = {**os.environ, "XDG_CONFIG_HOME": str(tmp_path / "xdg"), "PYTHONUNBUFFERED": "1"}
     cfg = tmp_path / "serve.toml"
-    cfg.write_text(f'calibration_dir = "{tmp_path / "calibration"}"\nsim_cameras = false\n')
+    cfg.write_text(f'calibration_dir = "{tmp_path / "calibration"}"\n'
+                   f'record_dir = "{tmp_path / "recordings"}"\nsim_cameras = false\n')
     proc = subprocess.Popen(
         [sys.executable, "-m", "tactar", "serve", "--host", "127.0.0.1", "--port", str(port),
          "--no-tls", "--token", "cli-token-1", "--no-qr", "--config", str(cfg)],

@@ -195,3 +195,23 @@ def test_stale_or_repeated_sequence_numbers_are_ignored(server: ServerThread,
         ws.send('{"type": "ping", "t_client_ms": 2}')
         ws.next_json("pong")
         assert len(robot.targets) == n
+
+
+def test_a_flood_of_bad_messages_is_counted_and_survived(server: ServerThread,
+                                                         robot: RecordingRobot) -> None:
+    with controller(server) as ws:
+        for i in range(3000):
+            ws.send("{bad" if i % 2 else b"\x00")
+        for _ in range(60):  # a ping that met a full queue is dropped too: ask again
+            ws.send('{"type": "ping", "t_client_ms": 7}')
+            try:
+                assert ws.next_json("pong", timeout_s=0.5)["t_client_ms"] == 7
+                break
+            except TimeoutError:
+                continue
+        else:
+            raise AssertionError("no pong after the flood")
+    state = still_up(server)
+    handled = state["errors"].get("malformed", 0) + state["errors"].get("binary_unsupported", 0)
+    assert handled + state["uplink_overflow"] >= 3000
+    assert ("target", "main") not in robot.calls

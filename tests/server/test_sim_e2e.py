@@ -89,3 +89,34 @@ def test_client_vanishing_mid_clutch_holds_the_simulated_arm(sim_server: ServerT
     p1 = tcp(sim_server)
     time.sleep(0.3)
     np.testing.assert_allclose(tcp(sim_server), p1, atol=2e-3)
+
+
+def test_buttons_record_an_episode_of_the_simulated_session(sim_server: ServerThread,
+                                                             tmp_path: Path) -> None:
+    from tactar.record import load_episode
+
+    with WsClient(f"{sim_server.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        ws.next_json("welcome")
+        ws.send(xr_frame(0))
+        ws.send(xr_frame(1, buttons={"primary": True}))  # A: start
+        ev = ws.next_json("event", where=lambda m: m["name"] == "recording", timeout_s=30)
+        assert ev["detail"]["state"] == "recording" and ev["detail"]["recorder"] == "mcap"
+        seq = 2
+        for k in range(60):  # clutch in, move 1 cm, trigger half
+            ws.send(xr_frame(seq, grip=k > 0, dx=0.01 * min(1.0, k / 30), trigger=0.5))
+            seq += 1
+            time.sleep(1 / 120)
+        ws.send(xr_frame(seq))
+        ws.send(xr_frame(seq + 1, buttons={"primary": True}))  # A: stop
+        ev = ws.next_json("event", where=lambda m: m["name"] == "recording"
+                          and m["detail"]["state"] == "idle", timeout_s=60)
+        assert ev["detail"]["saved"] == 1
+    files = sorted((tmp_path / "recordings").glob("*.mcap"))
+    assert len(files) == 1
+    episode = load_episode(files[0], images=False)
+    assert episode.complete
+    assert "main" in episode.arms and "main" in episode.commands
+    names = sorted(episode.markers)  # the recorder's topic-safe spelling of the sensor names
+    assert len(names) == 2 and "gelsight-mini" in names[0] and "mctac-5x5" in names[1]
+    assert "right" in episode.controllers

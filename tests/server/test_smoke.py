@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -108,3 +109,37 @@ def test_control_cannot_be_taken_while_the_clutch_is_held(server: ServerThread) 
         assert ev["detail"]["controller_id"] is None
         state = a.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])
         assert state["controller_id"] is None
+
+
+def test_the_repository_page_is_served_by_default(tmp_path: Path) -> None:
+    from tactar.server import Rig, ServeSettings
+
+    settings = ServeSettings(host="127.0.0.1", port=0, tls=False, token=TOKEN,
+                             calibration_dir=tmp_path / "calibration")
+    index = settings.resolved_web_dir() / "index.html"
+    if not index.is_file():
+        import pytest
+
+        pytest.skip("web/index.html not written yet")
+    with ServerThread(settings, rig=Rig(robot=RecordingRobot())) as srv:
+        page = httpx.get(f"{srv.url}/?token={TOKEN}")
+        assert page.status_code == 200 and page.text == index.read_text()
+
+
+def test_bimanual_hands_drive_their_arms(tmp_path: Path) -> None:
+    from tactar.server import Rig
+    from tests.server.server_doubles import make_settings
+
+    robot = RecordingRobot(("left", "right"))
+    with ServerThread(make_settings(tmp_path), rig=Rig(robot=robot)) as srv, \
+            WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        arms = {a["name"]: a["hand"] for a in ws.next_json("welcome")["arms"]}
+        assert arms == {"left": "left", "right": "right"}
+        for seq, grip in enumerate([False, True, True]):
+            ws.send(xr_frame(seq, grip=grip, dx=0.001 * seq, hand="left"))
+        ws.next_json("state", where=lambda m: m["echo"] and m["echo"]["seq"] == 2)
+        state = httpx.get(f"{srv.url}/api/state").json()
+        assert set(state["arms"]) == {"left", "right"}
+        assert state["arms"]["left"]["engaged"] and not state["arms"]["right"]["engaged"]
+        assert {arm for arm, _ in robot.targets} == {"left"}

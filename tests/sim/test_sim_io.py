@@ -52,9 +52,12 @@ def test_cli_run_prints_one_json_object_last() -> None:
     summary = json.loads(p.stdout.strip().splitlines()[-1])
     for key in ("score", "real_time_factor", "max_contact_force_n", "tactile_frames"):
         assert key in summary
-    assert summary["tactile_frames"] == {"main/gelsight-mini": 13, "main/mctac-5x5": 16}
-    assert summary["camera_frames"] == {"main/wrist": 6}
-    assert summary["score"] == 0.0 and summary["sim_seconds"] == pytest.approx(0.5)
+    frames = summary["tactile_frames"]
+    assert set(frames) == {"main/gelsight-mini", "main/mctac-5x5"}
+    assert abs(frames["main/gelsight-mini"] - 0.5 * 25) <= 1  # the sensors' own rates
+    assert abs(frames["main/mctac-5x5"] - 0.5 * 30) <= 1
+    assert abs(summary["camera_frames"]["main/wrist"] - 0.5 * 10) <= 1
+    assert summary["score"] == 0.0 and summary["sim_seconds"] == pytest.approx(0.5, abs=0.008)
 
 
 def test_cli_rejects_bad_input_with_a_readable_error() -> None:

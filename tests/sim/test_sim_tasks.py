@@ -49,6 +49,7 @@ def test_runs_are_reproducible_from_the_seed() -> None:
     for d in (a, b):
         d.pop("wall_seconds")
         d.pop("real_time_factor")
+        d.pop("cpu_real_time_factor")
     assert a == b
     c = run_sim(SimRunConfig(**{**cfg.__dict__, "seed": 6})).to_dict()
     assert c["perturbed_at_s"] != a["perturbed_at_s"]

@@ -60,7 +60,7 @@ def browser():
 @pytest.fixture
 def page(browser):
     """A fresh page; console errors and page errors are collected in ``page.errors``."""
-    ctx = browser.new_context(viewport={"width": 720, "height": 480})
+    ctx = browser.new_context(viewport={"width": 480, "height": 320})
     pg = ctx.new_page()
     pg.errors = []
     pg.on("pageerror", lambda e: pg.errors.append(f"pageerror: {e}"))

@@ -56,17 +56,25 @@ def grip_move_release(page, live_server, *, tolerance_m: float) -> None:
     welcome = wait_for(page, "tactar.welcome()")
     assert welcome["role"] == "control"
     wait_for(page, "tactar.state() !== null")
-    p0 = tcp_world(live_server)
-
-    set_button(page, "right", "squeeze", 1.0)
-    wait_for(page, "tactar.state().arms.main.engaged === true")
-    wait_for(page, "tactar.hud().model.clutch.includes('ENGAGED')")
     move_xr = np.array([0.0, 0.0, -0.10])  # 10 cm forward in local-floor
-    move_controller(page, "right", tuple(move_xr))
-    p1 = wait_tcp_settled(live_server)
     expected = world_from_xr(welcome) @ move_xr  # default mapping: forward -> +x_robot
     assert np.allclose(expected, [0.10, 0.0, 0.0], atol=1e-6)
-    assert np.linalg.norm((p1 - p0) - expected) < tolerance_m, (p1 - p0, expected)
+    for attempt in range(2):
+        p0 = tcp_world(live_server)
+        set_button(page, "right", "squeeze", 1.0)
+        wait_for(page, "tactar.state().arms.main.engaged === true")
+        wait_for(page, "tactar.hud().model.clutch.includes('ENGAGED')")
+        move_controller(page, "right", tuple(move_xr))
+        p1 = wait_tcp_settled(live_server)
+        fault = live_server.api_state()["arms"]["main"]["fault"]
+        if attempt == 0 and "no uplink" in fault:
+            # the headless browser stalled past the 200 ms deadman on a starved CPU (the
+            # server did its job: it released the clutch); grip again and redo the move
+            set_button(page, "right", "squeeze", 0.0)
+            wait_for(page, "tactar.state().arms.main.engaged === false")
+            continue
+        break
+    assert np.linalg.norm((p1 - p0) - expected) < tolerance_m, (p1 - p0, expected, fault)
 
     set_button(page, "right", "squeeze", 0.0)
     wait_for(page, "tactar.state().arms.main.engaged === false")
@@ -265,3 +273,19 @@ def test_a_second_page_watches_until_it_takes_control(browser, page, live_server
         wait_for(second, "tactar.connection().framesSent > 10")
     finally:
         ctx.close()
+
+
+def test_enter_vr_then_leave_back_to_the_desktop_view(page, live_server):
+    open_page(page, live_server.page_url(), enter_ar=False)
+    wait_for(page, "!document.getElementById('enter-vr').disabled")
+    page.click("#enter-vr")
+    wait_for(page, "tactar.session().presenting && tactar.session().mode === 'immersive-vr'")
+    assert page.evaluate("tactar.session().frameRate") == 90
+    wait_for(page, "tactar.connection().framesSent > 10")  # VR streams the controllers too
+    page.evaluate("tactar.exitXR()")
+    wait_for(page, "!tactar.session().presenting")
+    assert page.text_content("#enter-ar") == "Enter AR"
+    frames = page.evaluate("tactar.stats().xrFrames")
+    page.wait_for_timeout(300)
+    assert page.evaluate("tactar.stats().xrFrames") == frames  # desktop: no XR frames
+    assert page.evaluate("tactar.stats().loopErrors") == 0

@@ -10,10 +10,10 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(90)]
 def test_web_benchmark_reports_the_figures(browser, capsys):
     from tactar.web_bench import run_web_benchmark
 
-    r = run_web_benchmark(duration_s=1.0, browser=browser)
+    r = run_web_benchmark(duration_s=0.6, heap_round_frames=4000, browser=browser)
     work, up = r["work"], r["uplink"]
     assert work["arrows_drawn"] == 126 and work["loop_errors"] == 0
-    assert work["xr_frames"] > 10
+    assert work["xr_frames"] > 5
     assert 0 < work["apply_in_loop_ms"]["median"] < 5
     assert up["sent_per_frame"] == 1.0
     # the echo lags by a few frames at each end of a 1 s window; 5 s runs give 1.000

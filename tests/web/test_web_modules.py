@@ -12,15 +12,24 @@ import pytest
 from tactar.geometry import Transform
 from tactar.server import protocol as m
 from tactar.tactile._types import ArrowField
-from tests.web.web_harness import open_page
+from tests.web.web_harness import LiveServer, make_rig, open_page
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(60)]
 
 
-@pytest.fixture
-def mod_page(page, live_server):
-    open_page(page, f"{live_server.url}/?offline=1", enter_ar=False)
-    return page
+@pytest.fixture(scope="module")
+def mod_page(browser, tmp_path_factory):
+    """One page for the whole module: these tests only import modules and call them."""
+    srv = LiveServer(tmp_path_factory.mktemp("web-modules"),
+                     rig_factory=lambda: make_rig(camera=False)).start()
+    ctx = browser.new_context(viewport={"width": 320, "height": 240})
+    try:
+        pg = ctx.new_page()
+        open_page(pg, f"{srv.url}/?offline=1", enter_ar=False)
+        yield pg
+    finally:
+        ctx.close()
+        srv.stop()
 
 
 def js(page, body: str, arg=None):

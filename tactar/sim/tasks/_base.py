@@ -180,7 +180,7 @@ class SimTask(abc.ABC):
         robot.add_tick_callback(self.on_tick)
 
 
-EXPERT_HZ = 50.0
+EXPERT_HZ = 62.5  # every 2nd control tick at the default 125 Hz (teleop rate)
 
 
 class Commander:
