@@ -10,6 +10,7 @@ from tactar.server import protocol
 from tactar.server._app import create_app
 from tactar.server._build import build_rig
 from tactar.server._core import ServerCore
+from tactar.server._recording import attach_recorder
 from tactar.server._rig import (
     ArrowFeed,
     ArrowSample,
@@ -19,7 +20,7 @@ from tactar.server._rig import (
     Rig,
     TactileFeed,
 )
-from tactar.server._run import ServerThread, serve
+from tactar.server._run import ServerThread, listen_socket, serve
 from tactar.server._settings import (
     CameraConfig,
     SensorConfig,
@@ -44,11 +45,13 @@ __all__ = [
     "ServerThread",
     "StreamSettings",
     "TactileFeed",
+    "attach_recorder",
     "build_rig",
     "certificate_fingerprint",
     "create_app",
     "ensure_certificate",
     "lan_addresses",
+    "listen_socket",
     "load_settings",
     "protocol",
     "serve",

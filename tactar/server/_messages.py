@@ -203,6 +203,8 @@ class RecordingStatus(_Msg):
     elapsed_s: float = 0.0
     saved: int = 0
     recorder: str = "none"
+    path: str = ""
+    dropped: int = 0
 
 
 class Echo(_Msg):

@@ -295,6 +295,10 @@ class App {
 
   _calibrationChanged() {
     const c = this.calibration;
+    if (c.lastError) {
+      this.hud.warn("calib", c.lastError);
+      c.lastError = "";
+    }
     const $ = (id) => document.getElementById(id);
     $("calib-start").hidden = c.active;
     $("calib-save").hidden = !c.active;
