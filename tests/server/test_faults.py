@@ -75,11 +75,12 @@ def test_huge_messages(server: ServerThread, robot: RecordingRobot) -> None:
     with controller(server) as ws:
         ws.send(json.dumps({"type": "ping", "t_client_ms": 1, "pad": "x" * 40_000}))
         assert ws.next_json("error")["code"] == "too_large"
-    with controller(server) as ws:
+    with controller(server) as ws, pytest.raises(ConnectionClosed) as info:
         ws.send("x" * (2 * 1024 * 1024))  # above ws_max_size: the connection is closed
-        with pytest.raises(ConnectionClosed) as info:
-            ws.next_json("never")
-        assert info.value.rcvd is not None and info.value.rcvd.code == 1009
+        ws.next_json("never")
+    # 1009 "message too big"; when the server closes while the client is still writing,
+    # the close frame may be lost in the reset
+    assert info.value.rcvd is None or info.value.rcvd.code == 1009
     assert still_up(server)["arms"]["main"]["engaged"] is False
     assert ("target", "main") not in robot.calls
 
