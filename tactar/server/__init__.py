@@ -30,6 +30,7 @@ from tactar.server._settings import (
     session_token,
 )
 from tactar.server._tls import certificate_fingerprint, ensure_certificate, lan_addresses
+from tactar.server._tracking_process import ProcessTactileFeed
 
 __all__ = [
     "ArrowFeed",
@@ -38,6 +39,7 @@ __all__ = [
     "CameraFeed",
     "EpisodeRecorder",
     "NullRecorder",
+    "ProcessTactileFeed",
     "Rig",
     "SensorConfig",
     "ServeSettings",

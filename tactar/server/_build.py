@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 
 from tactar.errors import ConfigError
-from tactar.server._rig import CameraFeed, Rig, TactileFeed
+from tactar.server._rig import ArrowFeed, CameraFeed, Rig, TactileFeed
 from tactar.server._settings import ServeSettings
+from tactar.server._tracking_process import ProcessTactileFeed
 from tactar.tactile._profile import load_profile
 
 log = logging.getLogger("tactar.server")
@@ -49,7 +51,7 @@ def _sim_rig(settings: ServeSettings) -> Rig:
     robot = sim.SimRobot(scene)
     if task is not None:
         task.attach(robot)
-    feeds: list[TactileFeed] = []
+    feeds: list[ArrowFeed] = []
     cams: list[CameraFeed] = []
     for arm in robot.arm_names:
         if settings.sim_tactile:
@@ -78,10 +80,14 @@ def _real_rig(settings: ServeSettings) -> Rig:
         if s.arm not in robot.arm_names:
             raise ConfigError(f"sensor {s.name}: arm {s.arm!r} is not one of "
                               f"{', '.join(robot.arm_names)} (set bimanual = true for two)")
-    feeds = [
-        TactileFeed(load_profile(s.profile), open_source(s.source), name=s.name, arm=s.arm)
-        for s in settings.sensors
-    ]
+    feeds: list[ArrowFeed] = []
+    for s in settings.sensors:
+        profile = load_profile(s.profile)
+        if settings.streams.tracking_process:
+            factory = functools.partial(open_source, s.source)
+            feeds.append(ProcessTactileFeed(profile, factory, name=s.name, arm=s.arm))
+        else:
+            feeds.append(TactileFeed(profile, open_source(s.source), name=s.name, arm=s.arm))
     cams = [_camera_feed(open_source(c.source), c.name, settings) for c in settings.cameras]
     rig = Rig(robot=robot, feeds=feeds, cameras=cams, wrench_profile=load_profile("ft-6axis"))
     rig.on_open.append(robot.start)

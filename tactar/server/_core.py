@@ -16,6 +16,7 @@ import contextlib
 import functools
 import logging
 import secrets
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -114,6 +115,8 @@ class ServerCore:
         self._started_ns = time.monotonic_ns()
         self._clients: dict[int, Client] = {}  # control thread's view of the connections
         self.control = ControlThread(self.tick, period_s=1.0 / settings.streams.state_hz)
+        self._closed = False
+        self._close_lock = threading.Lock()
         # starting / finalising an episode file can take a while: never on the control thread
         self._recorder_worker = concurrent.futures.ThreadPoolExecutor(
             max_workers=1, thread_name_prefix="tactar-episode"
@@ -139,11 +142,23 @@ class ServerCore:
                 asyncio.wrap_future(self.control.call(self.teleop.release_all, "server stopping")),
                 timeout=5.0,
             )
-        await asyncio.to_thread(self.control.stop)
-        await asyncio.to_thread(self._recorder_worker.shutdown, wait=True)
         for client in list(self.hub.clients.values()):
             self.hub.remove(client)
-        await asyncio.to_thread(self.rig.close)
+        await asyncio.to_thread(self.close_sync)
+
+    def close_sync(self) -> None:
+        """Stop the threads and close the rig (arms hold first). Idempotent; also the
+        safety net when the ASGI lifespan shutdown did not run."""
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        self.ready = False
+        self.control.stop()
+        with contextlib.suppress(Exception):
+            self.teleop.release_all("server stopping")
+        self._recorder_worker.shutdown(wait=True)
+        self.rig.close()
 
     # ---------------------------------------------------- event loop side (I/O)
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 
-from tactar.server._rig import Rig, TactileFeed
+from tactar.server._rig import Rig
 from tactar.teleop import HandSample
 
 _BUTTON_ORDER = ("trigger", "grip", "thumbstick", "primary", "secondary")
@@ -44,17 +44,16 @@ def attach_recorder(
         marker_callback,
     )
 
-    sensors = {f.name: SensorInfo(profile=f.profile.name, arm=f.arm)
-               for f in rig.feeds if isinstance(f, TactileFeed)}
+    tactile = [f for f in rig.feeds if hasattr(f, "add_frame_callback")]
+    sensors = {f.name: SensorInfo(profile=f.profile.name, arm=f.arm) for f in tactile}
     config = RecorderConfig(out_dir=os.fspath(out_dir), task=task, sensors=sensors,  # type: ignore[arg-type]
                             cameras=[c.name for c in rig.cameras])
     recorder = Recorder(config, clock=clock or time.monotonic_ns, clock_name=clock_name)
     robot = rig.robot
     sampler = StateSampler(robot, recorder, rate_hz=state_hz)
     rig.robot = RecordingRobot(robot, recorder, source="teleop", clock=clock)
-    for feed in rig.feeds:
-        if isinstance(feed, TactileFeed):
-            feed.pipeline.add_callback(marker_callback(recorder, feed.name))
+    for feed in tactile:
+        feed.add_frame_callback(marker_callback(recorder, feed.name))  # type: ignore[attr-defined]
     for cam in rig.cameras:
         cam.listeners.append(camera_callback(recorder, cam.name))
 

@@ -113,6 +113,10 @@ class TactileFeed(ArrowFeed):
         with self._baseline_lock:
             self._baseline.observe_gripper(width_m, force_n)
 
+    def add_frame_callback(self, callback: Callable[[MarkerFrame], None]) -> None:
+        """Also called (on the pipeline thread) with every tracked MarkerFrame."""
+        self.pipeline.add_callback(callback)
+
     def start(self, publish: Publish) -> None:
         self._publish = publish
         self.pipeline.start()

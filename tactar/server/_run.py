@@ -83,6 +83,14 @@ def serve(settings: ServeSettings, *, rig: Rig | None = None,
             server.run(sockets=[sock])
     finally:
         sock.close()
+        _close_core(app)
+
+
+def _close_core(app: FastAPI) -> None:
+    """The rig is closed even when uvicorn's shutdown fails before the lifespan's."""
+    core = getattr(app.state, "core", None)
+    if core is not None:
+        core.close_sync()
 
 
 class ServerThread:
@@ -113,6 +121,8 @@ class ServerThread:
             self._server.run(sockets=[self._sock])
         except BaseException as exc:  # surfaced by start()
             self.error = exc
+        finally:
+            _close_core(self.app)
 
     @property
     def scheme(self) -> str:

@@ -43,6 +43,9 @@ class StreamSettings(_Strict):
     max_message_bytes: int = Field(default=16 * 1024, ge=1024, le=1024 * 1024)
     ws_max_size_bytes: int = Field(default=1024 * 1024, ge=16 * 1024)
     error_repeat_s: float = Field(default=1.0, ge=0.0)
+    tracking_process: bool = Field(
+        default=True, description="track real tactile sensors in worker processes (no GIL wait)"
+    )
     socket_send_buffer_bytes: int = Field(
         default=256 * 1024, ge=16 * 1024, description="kernel send buffer per connection"
     )

@@ -1,10 +1,11 @@
 """Server benchmark: a load generator on loopback against the real server in its own process.
 
 The server runs the simulated arm, ``sensors`` optical tactile sensors fed by synthetic
-marker images through the real tracking pipeline, and ``cameras`` synthetic cameras, all
-at ``rate_hz``. The load is one controlling client sending ``xr_frame`` at ``uplink_hz``
-(clutch held, moving the arm on a small circle) and ``viewers`` watchers, one of them slow
-(it reads one message every ``slow_read_s``).
+marker images through the real tracking pipeline (in worker processes, as ``tactar serve``
+does for real sensors; ``tracking_process=False`` tracks on threads of the server process),
+and ``cameras`` synthetic cameras, all at ``rate_hz``. The load is one controlling client
+sending ``xr_frame`` at ``uplink_hz`` (clutch held, moving the arm on a small circle) and
+``viewers`` watchers, one of them slow (it reads one message every ``slow_read_s``).
 
 Figures:
 
@@ -20,11 +21,13 @@ Figures:
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import logging
 import math
 import multiprocessing as mp
 import os
+import struct
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -122,15 +125,20 @@ def _server_process(conn: Any, opts: dict[str, Any]) -> None:
     from tactar.server._rig import CameraFeed, Rig, TactileFeed
     from tactar.server._run import ServerThread
     from tactar.server._settings import ServeSettings
+    from tactar.server._tracking_process import ProcessTactileFeed
     from tactar.tactile._profile import load_profile
 
     robot = _make_robot()
     rate = float(opts["rate_hz"])
-    feeds = []
+    feeds: list[Any] = []
     for i in range(opts["sensors"]):
         profile = load_profile("gelsight-mini").model_copy(update={"fps": rate})
-        source = _SyntheticTactileSource("gelsight-mini", fps=rate, seed=i)
-        feeds.append(TactileFeed(profile, source, name=f"gel{i}", arm="main"))
+        if opts["tracking_process"]:
+            factory = functools.partial(_SyntheticTactileSource, "gelsight-mini", fps=rate, seed=i)
+            feeds.append(ProcessTactileFeed(profile, factory, name=f"gel{i}", arm="main"))
+        else:
+            source = _SyntheticTactileSource("gelsight-mini", fps=rate, seed=i)
+            feeds.append(TactileFeed(profile, source, name=f"gel{i}", arm="main"))
     cams = [
         CameraFeed(_SyntheticCamera(fps=rate, seed=i), name=f"cam{i}", rate_hz=rate,
                    jpeg_quality=opts["jpeg_quality"])
@@ -170,27 +178,33 @@ class _Stats:
         self.counts[key] = self.counts.get(key, 0) + 1
 
 
+_HEADER = struct.Struct("<4sBBHqqII")
+
+
 def _on_message(raw: str | bytes, stats: _Stats, measuring: bool,
                 arm: dict[str, Any] | None = None) -> None:
-    from tactar.server._messages import KIND_ARROWS, unpack_binary
-
+    """Cheap on purpose: the load generator shares the machine with the server."""
     now = time.monotonic_ns()
     if isinstance(raw, bytes):
-        frame = unpack_binary(raw)
         if not measuring:
             return
-        if frame.kind == KIND_ARROWS:
-            if frame.name.endswith("/wrench"):
+        _, kind, _, name_len, t_capture, t_send, _, _ = _HEADER.unpack_from(raw)
+        if kind == 1:
+            if raw[32:32 + name_len].endswith(b"/wrench"):
                 stats.count("wrench")
             else:
                 stats.count("arrows")
-                stats.arrow_total_ns.append(now - frame.t_capture_ns)
-                stats.arrow_transport_ns.append(now - frame.t_send_ns)
+                stats.arrow_total_ns.append(now - t_capture)
+                stats.arrow_transport_ns.append(now - t_send)
         else:
             stats.count("camera")
         return
+    if arm is None:  # a viewer: count by type without parsing
+        if measuring:
+            stats.count(raw[9:raw.index('"', 9)] if raw.startswith('{"type":"') else "?")
+        return
     msg = json.loads(raw)
-    if arm is not None and msg.get("type") == "state":
+    if msg.get("type") == "state":
         main = msg["arms"]["main"]
         if arm["engaged"] and not main["engaged"] and measuring:
             arm["trips"] = arm.get("trips", 0) + 1
@@ -302,10 +316,10 @@ async def _load(port: int, token: str, pid: int, opts: dict[str, Any]) -> dict[s
     tasks += [asyncio.create_task(controller()), asyncio.create_task(monitor())]
     await asyncio.sleep(warmup)
     measuring["on"] = True
-    cpu0, wall0 = _cpu_seconds(pid), time.monotonic()
+    cpu0, wall0, own0 = _cpu_seconds(pid), time.monotonic(), time.process_time()
     await asyncio.sleep(duration)
     measuring["on"] = False
-    cpu1, wall1 = _cpu_seconds(pid), time.monotonic()
+    cpu1, wall1, own1 = _cpu_seconds(pid), time.monotonic(), time.process_time()
     stop.set()
     await asyncio.sleep(0.3)
     for t in tasks:
@@ -337,6 +351,7 @@ async def _load(port: int, token: str, pid: int, opts: dict[str, Any]) -> dict[s
         "slow_client_dropped": slow_dropped["n"],
         "slow_client_received": slow_received["n"],
         "server_cpu_percent": round(100 * (cpu1 - cpu0) / wall, 1),
+        "load_generator_cpu_percent": round(100 * (own1 - own0) / wall, 1),
         "measured_s": round(wall, 2),
     }
 
@@ -354,6 +369,7 @@ def run_server_benchmark(
     slow_viewer: bool = True,
     slow_read_s: float = 0.1,
     switch_interval_s: float | None = None,
+    tracking_process: bool = True,
 ) -> dict[str, Any]:
     """Run the load and return the figures (see the module docstring) and the targets."""
     import tempfile
@@ -363,10 +379,11 @@ def run_server_benchmark(
                     cameras=cameras, rate_hz=rate_hz, uplink_hz=uplink_hz,
                     jpeg_quality=jpeg_quality, slow_viewer=slow_viewer,
                     slow_read_s=slow_read_s, switch_interval_s=switch_interval_s,
+                    tracking_process=tracking_process,
                     calibration_dir=tmp)
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_server_process, args=(child, opts), daemon=True)
+        proc = ctx.Process(target=_server_process, args=(child, opts), daemon=False)
         proc.start()
         try:
             if not parent.poll(120):

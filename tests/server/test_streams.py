@@ -158,3 +158,54 @@ def test_a_stalled_socket_gets_drops_while_others_stay_live(tmp_path: Path) -> N
             later = live.next_json("state", where=lambda m: m["t_server_ns"] > first)
             assert later["t_server_ns"] > first
         stalled.socket.close()
+
+
+def test_tracking_in_a_worker_process_streams_arrows(tmp_path: Path) -> None:
+    import functools
+
+    from tactar.server import ProcessTactileFeed
+    from tactar.server.bench import _SyntheticTactileSource
+    from tactar.tactile import load_profile
+
+    profile = load_profile("gelsight-mini")
+    factory = functools.partial(_SyntheticTactileSource, "gelsight-mini", fps=30.0, seed=0)
+    feed = ProcessTactileFeed(profile, factory, name="left_gel", arm="main")
+    frames: list[object] = []
+    feed.add_frame_callback(frames.append)
+    rig = Rig(robot=RecordingRobot(), feeds=[feed])
+    with ServerThread(make_settings(tmp_path), rig=rig) as srv, \
+            WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        welcome = ws.next_json("welcome")
+        assert welcome["sensors"][0]["name"] == "left_gel"
+        frame = ws.next_binary(name="left_gel", timeout_s=60)  # the child imports first
+        assert frame.arrows.shape == (63, 7) and np.all(np.isfinite(frame.arrows))
+        ws.send(json.dumps({"type": "command", "name": "reset_tactile"}))
+        ev = ws.next_json("event", where=lambda m: m["name"] == "tactile_reset")
+        assert ev["detail"]["sensors"] == ["left_gel"]
+        assert frames and frames[-1].marker_count == 63
+        assert feed.alive
+    assert not feed.alive  # the worker process ends with the server
+
+
+def test_configured_real_sensor_is_tracked_in_a_worker(tmp_path: Path) -> None:
+    import cv2
+
+    from tactar.server import build_rig
+    from tactar.tactile.synth import synthetic_sequence
+
+    folder = tmp_path / "gel_images"
+    folder.mkdir()
+    for i, image in enumerate(synthetic_sequence("gelsight-mini", "shear", n_frames=20).images):
+        cv2.imwrite(str(folder / f"{i:03d}.png"), image)
+    settings = make_settings(tmp_path, sim=False, sim_cameras=False, record=False, sensors=[
+        {"name": "right_gel", "profile": "gelsight-mini", "source": str(folder), "arm": "main"}])
+    rig = build_rig(settings)
+    with ServerThread(settings, rig=rig) as srv, WsClient(srv.ws_url) as ws:
+        ws.send(hello())
+        assert ws.next_json("welcome")["sensors"][0]["name"] == "right_gel"
+        frame = ws.next_binary(name="right_gel", timeout_s=60)
+        assert frame.arrows.shape == (63, 7)
+        sensors = wait_for(lambda: (s := httpx.get(f"{srv.url}/api/state").json()["sensors"])
+                           ["right_gel"]["frames"] >= 19 and s)
+        assert sensors["right_gel"]["marker_count"] == 63
