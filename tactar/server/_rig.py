@@ -24,6 +24,7 @@ from tactar.robot import Robot
 from tactar.tactile._profile import SensorProfile
 from tactar.tactile._types import ArrowField, MarkerFrame
 from tactar.tactile.baseline import DisplayBaseline
+from tactar.tactile.field import MarkerArrows
 from tactar.teleop import HandSample
 
 log = logging.getLogger("tactar.server")
@@ -93,20 +94,19 @@ class TactileFeed(ArrowFeed):
         self._publish: Publish | None = None
         self._baseline = DisplayBaseline()
         self._baseline_lock = threading.Lock()
+        self._arrows = MarkerArrows(profile) if profile.markers is not None else None
         self.pipeline = TactilePipeline(
             profile, source, name=name, on_frame=self._on_frame, realtime=realtime
         )
 
     def _on_frame(self, frame: MarkerFrame) -> None:
-        from tactar.tactile.field import marker_arrows
-
         publish = self._publish
-        if publish is None or not frame.frame_valid:
+        if publish is None or not frame.frame_valid or self._arrows is None:
             return
         with self._baseline_lock:
             self._baseline.observe_flow(frame.flow_px)
             baseline = self._baseline.baseline_px
-        arrows = marker_arrows(self.profile, frame, baseline_px=baseline)
+        arrows = self._arrows(frame, baseline_px=baseline)
         publish(ArrowSample(frame.time_ns, frame.index, arrows, frame.marker_count))
 
     def observe_gripper(self, width_m: float, force_n: float) -> None:

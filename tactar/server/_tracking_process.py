@@ -34,12 +34,13 @@ def _worker(profile_json: str, source_factory: Callable[[], FrameSource], name: 
 
     cv2.setNumThreads(1)  # one frame at a time: OpenCV's own thread pool only adds contention
     from tactar.tactile.baseline import DisplayBaseline
-    from tactar.tactile.field import marker_arrows
+    from tactar.tactile.field import MarkerArrows
     from tactar.tactile.pipeline import TactilePipeline
 
     profile = SensorProfile.model_validate_json(profile_json)
     baseline = DisplayBaseline()
     lock = threading.Lock()
+    make_arrows = MarkerArrows(profile)
 
     def on_frame(frame: MarkerFrame) -> None:
         if not frame.frame_valid:
@@ -47,7 +48,7 @@ def _worker(profile_json: str, source_factory: Callable[[], FrameSource], name: 
         with lock:
             baseline.observe_flow(frame.flow_px)
             base = baseline.baseline_px
-        arrows = marker_arrows(profile, frame, baseline_px=base)
+        arrows = make_arrows(frame, baseline_px=base)
         with contextlib.suppress(OSError, EOFError, BrokenPipeError):
             conn.send(("frame", frame, arrows))
 

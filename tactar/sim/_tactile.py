@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tactar.camera import Frame, FrameSource
+from tactar.errors import SourceDisconnected
 from tactar.sim._robot import SimRobot
 from tactar.tactile._profile import SensorProfile, load_profile
 from tactar.tactile.synth import Contact, MarkerFieldModel, TactileImageRenderer, reference_grid
@@ -357,20 +358,28 @@ class SimTactileSource(FrameSource):
         self.sensor.detach()
 
     def read(self) -> Frame | None:
+        """The next new tactile image; never ends, so never None.
+
+        Raises SourceDisconnected when the running simulator produced no new frame for
+        ``timeout_s`` (stalled or stopped): the pipeline reports it and reads again.
+        """
         s = self.sensor
         with s._cond:
             fresh = s.latest is not None and s.latest.index != self._returned
             if not fresh:
                 if s.robot.running:
-                    s._cond.wait_for(
+                    fresh = s._cond.wait_for(
                         lambda: s.latest is not None and s.latest.index != self._returned,
                         timeout=self._timeout_s,
                     )
                 else:
                     with s.robot.lock:
                         s.latest = s.sample()
+                    fresh = True
             sample = s.latest
-        if sample is None or sample.image is None:
-            return None
+        if not fresh or sample is None or sample.image is None:
+            raise SourceDisconnected(
+                f"simulated sensor {self.name} produced no frame for {self._timeout_s:g} s"
+            )
         self._returned = sample.index
         return Frame(image=sample.image, time_ns=sample.time_ns, index=sample.index)

@@ -18,7 +18,7 @@ from tactar.tactile._profile import (
 from tactar.tactile._types import ArrowField, MarkerFrame
 from tactar.tactile.baseline import DisplayBaseline, GraspStability
 from tactar.tactile.detect import DetectorConfig, MarkerDetector
-from tactar.tactile.field import deformation_field, marker_arrows, wrench_arrows
+from tactar.tactile.field import MarkerArrows, deformation_field, marker_arrows, wrench_arrows
 from tactar.tactile.pca import TactilePCA, fit_pca, load_pca_for
 from tactar.tactile.pipeline import TactilePipeline
 from tactar.tactile.track import MarkerTracker, TrackerConfig
@@ -28,6 +28,7 @@ __all__ = [
     "DetectorConfig",
     "DisplayBaseline",
     "GraspStability",
+    "MarkerArrows",
     "MarkerDetector",
     "MarkerFrame",
     "MarkerTracker",

@@ -66,27 +66,62 @@ def _heat(lengths: NDArray[np.float64], max_length_m: float) -> NDArray[np.float
     return np.clip(lengths / max_length_m, 0.0, 1.0).astype(np.float32)
 
 
+class MarkerArrows:
+    """Arrow builder for one optical sensor: caches the neighbourhood and mount pose.
+
+    The per-frame cost is a few small array operations (the live path calls this for
+    every tactile frame); :func:`marker_arrows` is the one-shot convenience.
+    """
+
+    def __init__(self, profile: SensorProfile) -> None:
+        if profile.markers is None:
+            raise ValueError(f"sensor {profile.name} has no markers")
+        self.profile = profile
+        T = profile.mount.T_tcp_sensor
+        self._R_T = T.rotation.T.copy()
+        self._p = T.position.copy()
+        self._nbr: Neighbourhood | None = None
+        self._nbr_count = -1
+
+    def neighbourhood(self, reference_px: NDArray[np.float64]) -> Neighbourhood:
+        # the neighbour topology is fixed by the grid; recompute only when it changes size
+        if self._nbr is None or self._nbr_count != reference_px.shape[0]:
+            assert self.profile.markers is not None
+            self._nbr = neighbourhood(reference_px, self.profile.markers.pitch_px)
+            self._nbr_count = reference_px.shape[0]
+        return self._nbr
+
+    def __call__(
+        self, frame: MarkerFrame, *, baseline_px: NDArray[np.float64] | None = None
+    ) -> ArrowField:
+        profile = self.profile
+        display = profile.display
+        nbr = self.neighbourhood(frame.reference_px)
+        field = deformation_field(profile, frame, baseline_px=baseline_px, nbr=nbr)
+        start_gel = np.empty((field.shape[0], 3))
+        start_gel[:, :2] = gel_points_m(profile, frame.reference_px)
+        start_gel[:, 2] = display.z_offset_m
+        step = display.arrow_scale * field
+        start = start_gel @ self._R_T + self._p
+        end = start + step @ self._R_T
+        return ArrowField(
+            start_tcp=start.astype(np.float32),
+            end_tcp=end.astype(np.float32),
+            heat=_heat(np.sqrt(np.einsum("nd,nd->n", step, step)), display.max_length_m),
+        )
+
+
 def marker_arrows(
     profile: SensorProfile,
     frame: MarkerFrame,
     *,
     baseline_px: NDArray[np.float64] | None = None,
-    nbr: Neighbourhood | None = None,
 ) -> ArrowField:
-    """Arrows (one per marker) in the TCP frame for an optical sensor frame."""
-    field = deformation_field(profile, frame, baseline_px=baseline_px, nbr=nbr)
-    display = profile.display
-    start_gel = np.zeros((field.shape[0], 3))
-    start_gel[:, :2] = gel_points_m(profile, frame.reference_px)
-    start_gel[:, 2] = display.z_offset_m
-    end_gel = start_gel + display.arrow_scale * field
-    T = profile.mount.T_tcp_sensor
-    lengths = np.linalg.norm(end_gel - start_gel, axis=1)
-    return ArrowField(
-        start_tcp=T.apply(start_gel).astype(np.float32),
-        end_tcp=T.apply(end_gel).astype(np.float32),
-        heat=_heat(lengths, display.max_length_m),
-    )
+    """Arrows (one per marker) in the TCP frame for an optical sensor frame.
+
+    For a stream of frames keep a :class:`MarkerArrows` instead (it caches).
+    """
+    return MarkerArrows(profile)(frame, baseline_px=baseline_px)
 
 
 def wrench_arrows(profile: SensorProfile, wrench: NDArray[np.float64]) -> ArrowField:
