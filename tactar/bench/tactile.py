@@ -176,7 +176,13 @@ def run_tactile_benchmark(
         )
     results["identity"] = identity
 
+    speed_us = machine_reference_us()
+    results["reference_cvtcolor_us"] = speed_us
     print(f"tactile benchmark: gelsight-mini 320x240, 63 markers, one core ({pinned})")
+    print(
+        f"  machine speed reference: cv2.cvtColor BGR->grey 320x240 = {speed_us:.1f} us "
+        "(compare figures across machines with this)"
+    )
     for f in figures:
         print("  " + f.line())
     print(
@@ -189,6 +195,20 @@ def run_tactile_benchmark(
     results["figures"] = [f.__dict__ | {"ok": f.ok, "ratio": f.ratio} for f in figures]
     results["all_ok"] = all(f.ok for f in figures)
     return results
+
+
+def machine_reference_us() -> float:
+    """Best-of-7 time of one OpenCV colour conversion of a working image, in microseconds."""
+    import cv2
+
+    image = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    best = np.inf
+    for _ in range(7):
+        start = time.perf_counter_ns()
+        for _ in range(200):
+            cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        best = min(best, (time.perf_counter_ns() - start) / 200 / 1e3)
+    return float(best)
 
 
 def real_video_summary(path: Path) -> dict[str, float]:

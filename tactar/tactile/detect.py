@@ -92,7 +92,9 @@ class MarkerDetector:
         self, darkness: NDArray[np.uint8], coarse: NDArray[np.float64], floor: float
     ) -> NDArray[np.float64]:
         half = self._half
-        padded = cv2.copyMakeBorder(darkness, half, half, half, half, cv2.BORDER_CONSTANT, value=0)
+        # subtract the noise floor with saturation at 0 on the whole (small) image at once
+        above = cv2.subtract(darkness, round(floor))
+        padded = cv2.copyMakeBorder(above, half, half, half, half, cv2.BORDER_CONSTANT, value=0)
         pw = padded.shape[1]
         if self._padded_width != pw:
             k = 2 * half + 1
@@ -105,8 +107,6 @@ class MarkerDetector:
         # top-left of each patch in the padded image is (cy, cx) in original coordinates
         index = (cy * pw + cx)[:, None] + self._patch_index
         weights = padded.ravel().take(index).astype(np.float32)
-        weights -= np.float32(floor)
-        np.maximum(weights, 0.0, out=weights)
         moments = weights @ self._moment_basis
         ok = moments[:, 0] > 0
         total = moments[ok, 0]

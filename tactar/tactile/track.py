@@ -75,6 +75,7 @@ class MarkerTracker:
         self._reference: NDArray[np.float64] | None = None
         self._grid_rc: NDArray[np.intp] | None = None
         self._nbr: Neighbourhood | None = None
+        self._W = np.zeros((0, 0))
         self._pos: NDArray[np.float64] | None = None
         self._rest_since_ns: int | None = None
         self._pending_rezero = False
@@ -159,6 +160,15 @@ class MarkerTracker:
         self._reference = reference
         self._grid_rc = rc
         self._nbr = neighbourhood(reference, self._pitch)
+        # dense (N, N) neighbour weights: a neighbour mean is then one small matrix product
+        n = reference.shape[0]
+        dense = np.zeros((n, n))
+        np.add.at(
+            dense,
+            (np.repeat(np.arange(n), self._nbr.index.shape[1]), self._nbr.index.ravel()),
+            self._nbr.weight.ravel(),
+        )
+        self._W = dense
         self._pos = reference.copy()
         n = reference.shape[0]
         return self._frame(t_ns, idx, np.ones(n, bool), np.zeros(n, bool), True)
@@ -194,8 +204,7 @@ class MarkerTracker:
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         n = previous.shape[0]
         arange = np.arange(n)
-        diff = previous[:, None, :] - detections[None, :, :]
-        d2 = np.einsum("ijk,ijk->ij", diff, diff)
+        d2 = _squared_distances(previous, detections)
         nearest = np.argmin(d2, axis=1)
         nearest_back = np.argmin(d2, axis=0)
         ok = (nearest_back[nearest] == arange) & (d2[arange, nearest] < self._gate2)
@@ -212,8 +221,7 @@ class MarkerTracker:
         todo = np.flatnonzero(~ok)
         if free.size:
             predicted = previous[todo] + self._neighbour_mean(motion, ok)[todo]
-            diff2 = predicted[:, None, :] - detections[free][None, :, :]
-            e2 = np.einsum("ijk,ijk->ij", diff2, diff2)
+            e2 = _squared_distances(predicted, detections[free])
             near = np.argmin(e2, axis=1)
             back = np.argmin(e2, axis=0)
             hit = (back[near] == np.arange(todo.size)) & (
@@ -228,29 +236,35 @@ class MarkerTracker:
         pos[~ok] = previous[~ok]
         return pos, ok
 
+    def _neighbour_weights(self, known: NDArray[np.bool_]) -> tuple[NDArray, NDArray]:
+        """(N, N) weights restricted to known neighbours, and their row sums."""
+        w = self._W * known
+        return w, w.sum(axis=1)
+
     def _neighbour_mean(
-        self, values: NDArray[np.float64], known: NDArray[np.bool_]
+        self,
+        values: NDArray[np.float64],
+        known: NDArray[np.bool_],
+        weights: tuple[NDArray, NDArray] | None = None,
     ) -> NDArray[np.float64]:
         """Inverse-distance mean of ``values`` over known neighbours; global mean if none."""
-        assert self._nbr is not None
-        w = self._nbr.weight * known[self._nbr.index]
-        total = w.sum(axis=1)
-        mean = np.einsum("nk,nkd->nd", w, values[self._nbr.index])
+        w, total = weights if weights is not None else self._neighbour_weights(known)
+        mean = w @ values
         lonely = total <= 0
         if not lonely.any():
             return mean / total[:, None]
         fallback = values[known].mean(axis=0) if known.any() else np.zeros(2)
         mean[lonely] = fallback
-        total[lonely] = 1.0
+        total = np.where(lonely, 1.0, total)
         return mean / total[:, None]
 
     def _consistent(self, motion: NDArray[np.float64], ok: NDArray[np.bool_]) -> NDArray[np.bool_]:
         """Drop matches whose motion disagrees with the neighbours' (a wrong blob)."""
-        assert self._nbr is not None
-        expected = self._neighbour_mean(motion, ok)
-        support = (self._nbr.weight * ok[self._nbr.index] > 0).sum(axis=1)
+        weights = self._neighbour_weights(ok)
+        expected = self._neighbour_mean(motion, ok, weights)
+        support = np.count_nonzero(weights[0], axis=1)
         dev = motion - expected
-        bad = ok & (support >= 2) & (np.einsum("nd,nd->n", dev, dev) > self._consistency2)
+        bad = ok & (support >= 2) & ((dev * dev).sum(axis=1) > self._consistency2)
         return ok & ~bad
 
     def _infer(self, pos: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
@@ -286,3 +300,10 @@ class MarkerTracker:
             log.info("%s: re-zeroed %.2f px of drift after rest", self.profile.name, drift)
             self._reference = pos.copy()
         self._rest_since_ns = t_ns
+
+
+def _squared_distances(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(len(a), len(b)) squared distances between two point sets (N, 2), (M, 2)."""
+    dx = a[:, 0:1] - b[:, 0]
+    dy = a[:, 1:2] - b[:, 1]
+    return dx * dx + dy * dy
