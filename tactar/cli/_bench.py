@@ -46,9 +46,31 @@ def register(app: typer.Typer) -> None:
         as_json: JsonOpt = False,
     ) -> None:
         """Server on loopback: sensor-to-client latency and load with many viewers."""
+        from tactar.bench._util import Figure
         from tactar.server.bench import run_server_benchmark
 
-        _emit(run_server_benchmark(duration_s=duration_s, viewers=viewers), as_json)
+        r = run_server_benchmark(duration_s=duration_s, viewers=viewers)
+        lat, rates = r["arrow_latency_ms"], r["viewer_rates_hz"]
+        typer.echo(
+            f"server benchmark: 1 controller at 120 Hz + {viewers} viewers (1 slow), "
+            f"2 tactile sensors and 2 cameras at 30 Hz, simulated arm; "
+            f"{r['cpu_count']} cores, load average {r['loadavg_1min']}"
+        )
+        for f in (
+            Figure("sensor frame captured -> arrows received, p50", lat["p50"], 3.0, "ms"),
+            Figure("sensor frame captured -> arrows received, p99", lat["p99"], 10.0, "ms"),
+            Figure("uplink applied", r["uplink_applied_hz"], 119.0, "Hz", higher=True),
+            Figure("fast viewer state rate", rates["state"], 59.0, "Hz", higher=True),
+            Figure("largest send backlog of a fast client", r["max_pending"]["fast"], 2, "msgs"),
+        ):
+            typer.echo("  " + f.line())
+        typer.echo(
+            f"  transport only (packed -> received) p50 {r['arrow_transport_ms']['p50']:.2f} ms; "
+            f"round trip p50 {r['rtt_ms']['p50']:.2f} ms; slow client: "
+            f"{r['slow_client_dropped']} frames dropped, backlog {r['max_pending']['slow']}; "
+            f"server CPU {r['server_cpu_percent']:.0f}% of a core"
+        )
+        _emit(r, as_json)
 
     @bench.command("web")
     def web(
