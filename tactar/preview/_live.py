@@ -65,6 +65,8 @@ class LivePreview:
         self.T_world_xr = Transform()
         self.images: dict[str, Any] = {}
         self.states = 0
+        self.bodies: Any = None
+        self.joint_updates = 0
         self._ws: Any = None
         self._stop = threading.Event()
         base_scene(server)
@@ -76,9 +78,13 @@ class LivePreview:
                 lambda _e, n=name: self.send({"type": "command", "name": n, "arm": None})
             )
         self._thread = threading.Thread(target=self._run, name="tactar-preview", daemon=True)
+        self._joints_thread = threading.Thread(
+            target=self._poll_joints, name="tactar-preview-joints", daemon=True
+        )
 
     def start(self) -> LivePreview:
         self._thread.start()
+        self._joints_thread.start()
         return self
 
     def close(self) -> None:
@@ -86,6 +92,38 @@ class LivePreview:
         if self._ws is not None:
             self._ws.close()
         self._thread.join(timeout=3.0)
+        self._joints_thread.join(timeout=3.0)
+
+    def _poll_joints(self, rate_hz: float = 20.0) -> None:
+        """Robot bodies from the MuJoCo model, posed by the joints in ``GET /api/state``.
+
+        The WebSocket carries TCP poses only; joints come from the REST view (robots that
+        expose none are drawn as TCP frames and a gripper).
+        """
+        import urllib.request
+
+        ctx = None
+        if self.url.startswith("https"):
+            ctx = ssl.create_default_context()
+            ctx.check_hostname = False
+            ctx.verify_mode = ssl.CERT_NONE
+        url = self.url.rstrip("/") + "/api/state"
+        while not self._stop.wait(1.0 / rate_hz):
+            try:
+                with urllib.request.urlopen(url, timeout=2.0, context=ctx) as reply:
+                    arms = json.loads(reply.read())["arms"]
+            except Exception:  # server restarting: the WebSocket side reports it
+                continue
+            joints = {a: st["joints"] for a, st in arms.items() if "joints" in st}
+            if not joints:
+                continue
+            if self.bodies is None:
+                self.bodies = _sim_bodies(self.server, sorted(joints))
+                if self.bodies is None:
+                    return
+            for state in joints.values():
+                self.bodies.set_joints(state["names"], state["position"])
+            self.joint_updates += 1
 
     def send(self, msg: dict[str, Any]) -> None:
         if self._ws is not None:
@@ -170,6 +208,19 @@ class LivePreview:
             )
         elif msg.get("type") == "event" and msg.get("name") == "calibration":
             self.T_world_xr = _pose(msg["detail"]["T_xr_world"]).inverse()
+
+
+def _sim_bodies(server: Any, arms: list[str]) -> Any:
+    """Bodies of the simulated arms (single "main", or "left"/"right"), or None."""
+    try:
+        import tactar.sim as sim  # sets MUJOCO_GL before mujoco loads
+        from tactar.preview._robot import RobotBodies
+
+        spec = sim.SceneSpec(arms=sim.SINGLE_ARM if arms == ["main"] else sim.BIMANUAL)
+        return RobotBodies(server, sim.build_model(spec), arms)
+    except Exception:  # not the simulator's arms: keep the TCP-frame view
+        log.info("no MuJoCo model for arms %s; drawing TCP frames only", arms)
+        return None
 
 
 def preview_live(

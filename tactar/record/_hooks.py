@@ -90,6 +90,9 @@ class RecordingRobot(Robot):
         self.robot.hold(arm)
         self.recorder.write_event("hold", {"arm": arm}, time_ns=self._now())
 
+    def joint_state(self, arm: str) -> tuple[tuple[str, ...], Any] | None:
+        return self.robot.joint_state(arm)
+
 
 class StateSampler:
     """Records every arm's state at ``rate_hz`` on a background thread (context manager).

@@ -76,6 +76,13 @@ class Robot(abc.ABC):
     def hold(self, arm: str) -> None:
         """Stop at the current measured pose and ignore the previous target."""
 
+    def joint_state(self, arm: str) -> tuple[tuple[str, ...], NDArray[np.float64]] | None:
+        """(joint names, positions in rad or m) of the arm and its fingers, for drawing it.
+
+        Optional: None when the robot does not expose joints.
+        """
+        return None
+
     def __enter__(self) -> Robot:
         self.connect()
         return self

@@ -564,6 +564,9 @@ class ServerCore:
                 "holding": bool(st.holding),
                 "fault": status.fault,
             }
+            joints = self.robot.joint_state(arm)
+            if joints is not None:
+                arms[arm]["joints"] = {"names": list(joints[0]), "position": joints[1].tolist()}
         return {
             "arms": arms,
             "sensors": {

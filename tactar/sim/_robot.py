@@ -354,6 +354,15 @@ class SimRobot(Robot):
         """(7,) measured joint positions (rad)."""
         return self.data.qpos[self._arm(arm).ik.qpos_adr].copy()
 
+    def joint_state(self, arm: str) -> tuple[tuple[str, ...], Array]:
+        """Names (``<arm>/joint1..7``, ``<arm>/finger_a|b``) and positions of the MuJoCo joints."""
+        a = self._arm(arm)
+        adr = np.concatenate([a.ik.qpos_adr, a.finger_qpos])
+        joint_ids = np.searchsorted(self.model.jnt_qposadr, adr)  # hinge/slide: one qpos each
+        names = tuple(self.model.joint(int(j)).name for j in joint_ids)
+        with self.lock:
+            return names, self.data.qpos[adr].copy()
+
     def joint_velocities(self, arm: str) -> Array:
         """(7,) measured joint velocities (rad/s)."""
         return self.data.qvel[self._arm(arm).ik.dof_adr].copy()
