@@ -74,41 +74,25 @@ def record_sim_episodes(
 ) -> list[EpisodeInfo]:
     """Record ``config.episodes`` simulated episodes; returns what each wrote."""
     import tactar.sim  # noqa: F401  - sets MUJOCO_GL before mujoco loads
-    from tactar.sim import SimCamera, SimRobot, SimTactileSensor
-    from tactar.sim.tasks import make_task
+    from tactar.sim import open_episode
     from tactar.sim.tasks._base import EXPERT_HZ
 
     infos = []
     for k in range(config.episodes):
         seed = config.seed + k
-        task = make_task(config.task, variation=config.variation, seed=seed)
-        robot = SimRobot(task.scene(), seed=seed)
-        task.attach(robot)
-        robot.connect()
-        sensors: dict[str, Any] = {}
-        cameras: dict[str, Any] = {}
-        try:
-            if config.tactile:
-                for arm in robot.arm_names:
-                    for j, side in enumerate("ab"):
-                        s = SimTactileSensor(
-                            robot,
-                            arm,
-                            side,
-                            render_images=config.tactile_images,
-                            seed=seed * 16 + j,
-                        )
-                        s.attach()
-                        sensors[_sensor_key(arm, s.profile.name)] = s
-            if config.cameras:
-                w, h = config.camera_size
-                names = [f"{a}/wrist" for a in robot.arm_names]
-                if robot.scene.external_camera:
-                    names.append("external")
-                for name in names:
-                    cam = SimCamera(robot, name, width=w, height=h, fps=config.camera_fps)
-                    cam.open()
-                    cameras[name.replace("/", "_")] = cam
+        with open_episode(
+            config.task,
+            variation=config.variation,
+            seed=seed,
+            tactile=config.tactile,
+            tactile_images=config.tactile_images,
+            cameras=config.cameras,
+            camera_size=config.camera_size,
+            camera_fps=config.camera_fps,
+        ) as ep:
+            task, robot = ep.task, ep.robot
+            sensors = {_sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
+            cameras = {c.name.replace("/", "_"): c for c in ep.cameras}
             rec_cfg = RecorderConfig(
                 out_dir=config.out_dir,
                 task=config.task,
@@ -133,16 +117,10 @@ def record_sim_episodes(
                 info = rec.stop_episode(
                     label, score=score, notes=f"scripted expert, task info {task.info()}"
                 )
-            assert info is not None
-            infos.append(info)
-            if on_episode is not None:
-                on_episode(info)
-        finally:
-            for cam in cameras.values():
-                cam.close()
-            for s in sensors.values():
-                s.detach()
-            robot.close()
+        assert info is not None
+        infos.append(info)
+        if on_episode is not None:
+            on_episode(info)
     return infos
 
 

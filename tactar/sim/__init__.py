@@ -20,7 +20,7 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
 
 from tactar.sim._camera import SimCamera
 from tactar.sim._robot import SimRobot
-from tactar.sim._run import SimRunConfig, SimRunResult, run_sim
+from tactar.sim._run import SimEpisode, SimRunConfig, SimRunResult, open_episode, run_sim
 from tactar.sim._safety import SafetyLimits, Workspace
 from tactar.sim._scene import BIMANUAL, SINGLE_ARM, ArmMount, SceneSpec, build_model, scene_xml
 from tactar.sim._tactile import SimTactileSensor, SimTactileSource, TactileSample
@@ -32,6 +32,7 @@ __all__ = [
     "SafetyLimits",
     "SceneSpec",
     "SimCamera",
+    "SimEpisode",
     "SimRobot",
     "SimRunConfig",
     "SimRunResult",
@@ -40,6 +41,7 @@ __all__ = [
     "TactileSample",
     "Workspace",
     "build_model",
+    "open_episode",
     "run_sim",
     "scene_xml",
 ]

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -87,39 +89,76 @@ def run_sim(config: SimRunConfig) -> SimRunResult:
     if config.seconds is not None and not (np.isfinite(config.seconds) and config.seconds > 0):
         raise ConfigError(f"--seconds must be a positive number, got {config.seconds}")
     options = {"cup": config.cup} if config.task == "lift" else {}
-    task = make_task(config.task, variation=config.variation, seed=config.seed, **options)
-    robot = SimRobot(task.scene(), seed=config.seed)
+    with open_episode(
+        config.task,
+        variation=config.variation,
+        seed=config.seed,
+        tactile=config.tactile,
+        tactile_images=config.tactile_images,
+        cameras=config.cameras,
+        camera_size=config.camera_size,
+        camera_fps=config.camera_fps,
+        **options,
+    ) as ep:
+        return _run_loop(config, ep.task, ep.robot, ep.sensors, ep.cameras)
+
+
+@dataclass(frozen=True)
+class SimEpisode:
+    """A task scene with its robot, gel pads and cameras, open for one episode."""
+
+    task: SimTask
+    robot: SimRobot
+    sensors: list[SimTactileSensor]
+    cameras: list[SimCamera]
+
+
+@contextlib.contextmanager
+def open_episode(
+    task_name: str,
+    *,
+    variation: str = "none",
+    seed: int = 0,
+    tactile: bool = True,
+    tactile_images: bool = True,
+    cameras: bool = True,
+    camera_size: tuple[int, int] = (160, 120),
+    camera_fps: float = 10.0,
+    **task_options: Any,
+) -> Iterator[SimEpisode]:
+    """Build the task's scene, connect the robot, attach pads and open cameras; close all.
+
+    Pads: two per arm (finger a: GelSight Mini, b: MCTac); cameras: each arm's wrist camera
+    and the external camera where the scene has one.
+    """
+    task = make_task(task_name, variation=variation, seed=seed, **task_options)
+    robot = SimRobot(task.scene(), seed=seed)
     task.attach(robot)
     robot.connect()
-    sensors: list[SimTactileSensor] = []
-    cameras: list[SimCamera] = []
+    ep = SimEpisode(task=task, robot=robot, sensors=[], cameras=[])
     try:
-        if config.tactile:
+        if tactile:
             for arm in robot.arm_names:
                 for k, side in enumerate("ab"):
                     s = SimTactileSensor(
-                        robot,
-                        arm,
-                        side,
-                        render_images=config.tactile_images,
-                        seed=config.seed * 16 + k,
+                        robot, arm, side, render_images=tactile_images, seed=seed * 16 + k
                     )
                     s.attach()
-                    sensors.append(s)
-        if config.cameras:
-            w, h = config.camera_size
+                    ep.sensors.append(s)
+        if cameras:
+            w, h = camera_size
             names = [f"{a}/wrist" for a in robot.arm_names]
             if robot.scene.external_camera:
                 names.append("external")
             for name in names:
-                cam = SimCamera(robot, name, width=w, height=h, fps=config.camera_fps)
+                cam = SimCamera(robot, name, width=w, height=h, fps=camera_fps)
                 cam.open()
-                cameras.append(cam)
-        return _run_loop(config, task, robot, sensors, cameras)
+                ep.cameras.append(cam)
+        yield ep
     finally:
-        for cam in cameras:
+        for cam in ep.cameras:
             cam.close()
-        for s in sensors:
+        for s in ep.sensors:
             s.detach()
         robot.close()
 
