@@ -23,8 +23,7 @@ from tactar.errors import SourceDisconnected
 from tactar.robot import Robot
 from tactar.tactile._profile import SensorProfile
 from tactar.tactile._types import ArrowField, MarkerFrame
-from tactar.tactile.baseline import DisplayBaseline
-from tactar.tactile.field import MarkerArrows
+from tactar.tactile.baseline import DisplayArrows
 from tactar.teleop import HandSample
 
 log = logging.getLogger("tactar.server")
@@ -92,9 +91,7 @@ class TactileFeed(ArrowFeed):
         self.rate_hz = float(profile.fps)
         self.marker_count = profile.markers.count if profile.markers is not None else 0
         self._publish: Publish | None = None
-        self._baseline = DisplayBaseline()
-        self._baseline_lock = threading.Lock()
-        self._arrows = MarkerArrows(profile) if profile.markers is not None else None
+        self._arrows = DisplayArrows(profile) if profile.markers is not None else None
         self.pipeline = TactilePipeline(
             profile, source, name=name, on_frame=self._on_frame, realtime=realtime
         )
@@ -103,15 +100,11 @@ class TactileFeed(ArrowFeed):
         publish = self._publish
         if publish is None or not frame.frame_valid or self._arrows is None:
             return
-        with self._baseline_lock:
-            self._baseline.observe_flow(frame.flow_px)
-            baseline = self._baseline.baseline_px
-        arrows = self._arrows(frame, baseline_px=baseline)
-        publish(ArrowSample(frame.time_ns, frame.index, arrows, frame.marker_count))
+        publish(ArrowSample(frame.time_ns, frame.index, self._arrows(frame), frame.marker_count))
 
     def observe_gripper(self, width_m: float, force_n: float) -> None:
-        with self._baseline_lock:
-            self._baseline.observe_gripper(width_m, force_n)
+        if self._arrows is not None:
+            self._arrows.observe_gripper(width_m, force_n)
 
     def add_frame_callback(self, callback: Callable[[MarkerFrame], None]) -> None:
         """Also called (on the pipeline thread) with every tracked MarkerFrame."""

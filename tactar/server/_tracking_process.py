@@ -33,22 +33,16 @@ def _worker(profile_json: str, source_factory: Callable[[], FrameSource], name: 
     import cv2
 
     cv2.setNumThreads(1)  # one frame at a time: OpenCV's own thread pool only adds contention
-    from tactar.tactile.baseline import DisplayBaseline
-    from tactar.tactile.field import MarkerArrows
+    from tactar.tactile.baseline import DisplayArrows
     from tactar.tactile.pipeline import TactilePipeline
 
     profile = SensorProfile.model_validate_json(profile_json)
-    baseline = DisplayBaseline()
-    lock = threading.Lock()
-    make_arrows = MarkerArrows(profile)
+    display = DisplayArrows(profile)
 
     def on_frame(frame: MarkerFrame) -> None:
         if not frame.frame_valid:
             return
-        with lock:
-            baseline.observe_flow(frame.flow_px)
-            base = baseline.baseline_px
-        arrows = make_arrows(frame, baseline_px=base)
+        arrows = display(frame)
         with contextlib.suppress(OSError, EOFError, BrokenPipeError):
             conn.send(("frame", frame, arrows))
 
@@ -65,8 +59,7 @@ def _worker(profile_json: str, source_factory: Callable[[], FrameSource], name: 
             if msg[0] == "reset":
                 pipeline.reset_reference()
             elif msg[0] == "gripper":
-                with lock:
-                    baseline.observe_gripper(msg[1], msg[2])
+                display.observe_gripper(msg[1], msg[2])
     finally:
         pipeline.close()
 

@@ -16,7 +16,7 @@ from tactar.tactile._profile import (
     load_profile,
 )
 from tactar.tactile._types import ArrowField, MarkerFrame
-from tactar.tactile.baseline import DisplayBaseline, GraspStability
+from tactar.tactile.baseline import DisplayArrows, DisplayBaseline, GraspStability
 from tactar.tactile.detect import DetectorConfig, MarkerDetector
 from tactar.tactile.field import MarkerArrows, deformation_field, marker_arrows, wrench_arrows
 from tactar.tactile.pca import TactilePCA, fit_pca, load_pca_for
@@ -26,6 +26,7 @@ from tactar.tactile.track import MarkerTracker, TrackerConfig
 __all__ = [
     "ArrowField",
     "DetectorConfig",
+    "DisplayArrows",
     "DisplayBaseline",
     "GraspStability",
     "MarkerArrows",

@@ -8,12 +8,17 @@ over 30 samples; open = force < 5 N.
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+
+from tactar.tactile._profile import SensorProfile
+from tactar.tactile._types import ArrowField, MarkerFrame
+from tactar.tactile.field import MarkerArrows
 
 GraspState = Literal["open", "closed", "moving"]
 
@@ -75,3 +80,25 @@ class DisplayBaseline:
         if self.baseline_px is None or self.baseline_px.shape != flow_px.shape:
             return flow_px
         return flow_px - self.baseline_px
+
+
+class DisplayArrows:
+    """Display arrows of one optical sensor: raw flow minus the stable-grasp baseline.
+
+    Thread-safe: frames arrive on the tracking thread, gripper samples on another.
+    """
+
+    def __init__(self, profile: SensorProfile, config: GraspStabilityConfig | None = None) -> None:
+        self._baseline = DisplayBaseline(config)
+        self._arrows = MarkerArrows(profile)
+        self._lock = threading.Lock()
+
+    def __call__(self, frame: MarkerFrame) -> ArrowField:
+        with self._lock:
+            self._baseline.observe_flow(frame.flow_px)
+            baseline = self._baseline.baseline_px
+        return self._arrows(frame, baseline_px=baseline)
+
+    def observe_gripper(self, width_m: float, force_n: float) -> None:
+        with self._lock:
+            self._baseline.observe_gripper(width_m, force_n)
