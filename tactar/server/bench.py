@@ -42,6 +42,23 @@ _NS = 1_000_000_000
 # ------------------------------------------------------------- synthetic sources
 
 
+class _Pacer:
+    """Sleeps to the next tick of a fixed rate (no drift: ticks are absolute)."""
+
+    def __init__(self, fps: float) -> None:
+        self._period_s = 1.0 / fps
+        self._next = time.monotonic()
+
+    def restart(self) -> None:
+        self._next = time.monotonic()
+
+    def wait(self) -> None:
+        self._next += self._period_s
+        delay = self._next - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
+
 class _SyntheticTactileSource(FrameSource):
     """Marker images of a press-and-release, played forwards and backwards at ``fps``."""
 
@@ -50,19 +67,15 @@ class _SyntheticTactileSource(FrameSource):
 
         seq = synthetic_sequence(profile_name, "press", n_frames=30, seed=seed)
         self._images = np.concatenate([seq.images, seq.images[-2:0:-1]])
-        self._period_s = 1.0 / fps
+        self._pacer = _Pacer(fps)
         self._i = 0
-        self._next = 0.0
         self.name = f"synthetic-{profile_name}"
 
     def open(self) -> None:
-        self._next = time.monotonic()
+        self._pacer.restart()
 
     def read(self) -> Frame | None:
-        self._next += self._period_s
-        delay = self._next - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
+        self._pacer.wait()
         image = self._images[self._i % len(self._images)]
         self._i += 1
         return Frame(image=image, time_ns=time.monotonic_ns(), index=self._i)
@@ -79,21 +92,18 @@ class _SyntheticCamera(FrameSource):
         base = np.stack([xx * 255 / 640, yy * 255 / 480, 128 + 0 * xx], axis=-1)
         self._base = base.astype(np.uint8)
         self._period_s = 1.0 / fps
+        self._pacer = _Pacer(fps)
         self._i = 0
-        self._next = 0.0
         self._seed = seed
         self.name = f"synthetic-camera-{seed}"
 
     def open(self) -> None:
-        self._next = time.monotonic()
+        self._pacer.restart()
 
     def read(self) -> Frame | None:
         import cv2
 
-        self._next += self._period_s
-        delay = self._next - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
+        self._pacer.wait()
         img = self._base.copy()
         t = self._i * self._period_s
         for k in range(5):
