@@ -20,6 +20,33 @@ from tactar.server._settings import ServeSettings
 from tactar.server._tls import CertificatePaths, ensure_certificate
 
 
+def _websocket_protocol() -> type | str:
+    """uvicorn's WebSocket protocol, made safe to shut down mid close-handshake.
+
+    A client that stopped reading and then sent its close frame leaves the connection
+    half-closed (our reply is stuck behind unsent frames); uvicorn's shutdown then tries to
+    send a second close frame and raises ``InvalidState`` out of ``Server.run``. Here that
+    connection is dropped at once: it was closing anyway, and waiting for its unsent frames
+    would hold the shutdown for the whole graceful timeout.
+    """
+    try:
+        from uvicorn.protocols.websockets.websockets_sansio_impl import (
+            WebSocketsSansIOProtocol,
+        )
+        from websockets.exceptions import InvalidState
+    except ImportError:  # an older uvicorn: its own implementation
+        return "auto"
+
+    class ClosingSafeProtocol(WebSocketsSansIOProtocol):
+        def shutdown(self) -> None:
+            try:
+                super().shutdown()
+            except InvalidState:
+                self.transport.abort()  # what is left unsent is for a client that left
+
+    return ClosingSafeProtocol
+
+
 def _uvicorn_config(app: FastAPI, settings: ServeSettings, cert: CertificatePaths | None,
                     ) -> uvicorn.Config:
     return uvicorn.Config(
@@ -29,6 +56,7 @@ def _uvicorn_config(app: FastAPI, settings: ServeSettings, cert: CertificatePath
         log_level=settings.log_level,
         ssl_certfile=str(cert.cert) if cert else None,
         ssl_keyfile=str(cert.key) if cert else None,
+        ws=_websocket_protocol(),
         ws_max_size=settings.streams.ws_max_size_bytes,
         ws_per_message_deflate=False,  # compressing JPEGs and float arrays costs, never pays
         ws_ping_interval=5.0,

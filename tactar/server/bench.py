@@ -132,8 +132,6 @@ def _server_process(conn: Any, opts: dict[str, Any]) -> None:
     if opts.get("switch_interval_s"):
         sys.setswitchinterval(opts["switch_interval_s"])
     logging.getLogger("tactar").setLevel(logging.ERROR)  # the figures say what happened
-    # uvicorn logs a traceback when it closes sockets the clients are already closing
-    logging.getLogger("uvicorn.error").setLevel(logging.CRITICAL)
     from tactar.server._rig import CameraFeed, Rig, TactileFeed
     from tactar.server._run import ServerThread
     from tactar.server._settings import ServeSettings

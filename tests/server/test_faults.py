@@ -2,14 +2,31 @@
 
 from __future__ import annotations
 
+import base64
 import json
+import logging
+import os
+import socket
+import struct
+import time
+from pathlib import Path
 
 import httpx
 import pytest
 from websockets.exceptions import ConnectionClosed
 
-from tactar.server import ServerThread
-from tests.server.server_doubles import TOKEN, ManualFeed, WsClient, hello, wait_for, xr_frame
+from tactar.server import CameraFeed, Rig, ServerThread
+from tactar.tactile._profile import load_profile
+from tests.server.server_doubles import (
+    TOKEN,
+    ManualFeed,
+    PatternCamera,
+    WsClient,
+    hello,
+    make_settings,
+    wait_for,
+    xr_frame,
+)
 from tests.teleop.teleop_doubles import RecordingRobot
 
 
@@ -216,3 +233,43 @@ def test_a_flood_of_bad_messages_is_counted_and_survived(server: ServerThread,
     handled = state["errors"].get("malformed", 0) + state["errors"].get("binary_unsupported", 0)
     assert handled + state["uplink_overflow"] >= 3000
     assert ("target", "main") not in robot.calls
+
+
+def _masked_frame(opcode: int, payload: bytes) -> bytes:
+    """A client-to-server WebSocket frame (RFC 6455: clients mask), payload < 64 KiB."""
+    mask = os.urandom(4)
+    n = len(payload)
+    length = bytes([0x80 | n]) if n < 126 else bytes([0x80 | 126]) + struct.pack("!H", n)
+    body = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+    return bytes([0x80 | opcode]) + length + mask + body
+
+
+def test_shutdown_with_a_client_that_stopped_reading_and_is_closing(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """A viewer that stops reading, then sends its close frame, must not break Ctrl-C."""
+    camera = CameraFeed(PatternCamera(size=(480, 640)), name="wrist", rate_hz=30.0,
+                        jpeg_quality=95)
+    rig = Rig(robot=RecordingRobot(), feeds=[ManualFeed()], cameras=[camera],
+              wrench_profile=load_profile("ft-6axis"))
+    srv = ServerThread(make_settings(tmp_path), rig=rig).start()
+    sock = socket.create_connection(("127.0.0.1", srv.port))
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        key = base64.b64encode(os.urandom(16)).decode()
+        sock.sendall(f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\n"
+                     f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+                     "Sec-WebSocket-Version: 13\r\n\r\n".encode())
+        assert sock.recv(12) == b"HTTP/1.1 101"
+        sock.sendall(_masked_frame(0x1, hello().encode()))
+        # never read: camera frames pile up until the server's writes back up
+        wait_for(lambda: srv.core.hub.clients and
+                 max(c.stats.dropped for c in srv.core.hub.clients.values()) > 5, timeout_s=20)
+        sock.sendall(_masked_frame(0x8, struct.pack("!H", 1000)))  # then say goodbye
+        time.sleep(0.2)
+        with caplog.at_level(logging.WARNING):
+            srv.close()
+    finally:
+        sock.close()
+    assert srv.error is None, f"the server's run loop raised {srv.error!r}"
+    assert not srv._thread.is_alive()
+    assert not [r for r in caplog.records if r.levelno >= logging.ERROR], caplog.text
