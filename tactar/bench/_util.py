@@ -1,8 +1,9 @@
-"""Helpers shared by benchmarks: one-core pinning and a figure table."""
+"""Helpers shared by benchmarks: one-core pinning, a machine-speed reference, a figure table."""
 
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,20 @@ def pin_one_core() -> str:
         return f"core {core}"
     except (AttributeError, OSError):
         return "unpinned"
+
+
+def machine_reference_us() -> float:
+    """Best-of-7 time of one OpenCV colour conversion of a working image, in microseconds."""
+    import cv2
+
+    image = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    best = np.inf
+    for _ in range(7):
+        start = time.perf_counter_ns()
+        for _ in range(200):
+            cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        best = min(best, (time.perf_counter_ns() - start) / 200 / 1e3)
+    return float(best)
 
 
 def percentiles_ms(samples_ns: list[int] | np.ndarray) -> tuple[float, float]:

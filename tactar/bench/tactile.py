@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tactar.bench._util import Figure, percentiles_ms, pin_one_core
+from tactar.bench._util import Figure, machine_reference_us, percentiles_ms, pin_one_core
 from tactar.tactile import MarkerTracker, TrackerConfig, load_profile
 from tactar.tactile._profile import SensorProfile
 from tactar.tactile.synth import SyntheticSequence, TactileImageRenderer, synthetic_sequence
@@ -195,20 +195,6 @@ def run_tactile_benchmark(
     results["figures"] = [f.__dict__ | {"ok": f.ok, "ratio": f.ratio} for f in figures]
     results["all_ok"] = all(f.ok for f in figures)
     return results
-
-
-def machine_reference_us() -> float:
-    """Best-of-7 time of one OpenCV colour conversion of a working image, in microseconds."""
-    import cv2
-
-    image = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
-    best = np.inf
-    for _ in range(7):
-        start = time.perf_counter_ns()
-        for _ in range(200):
-            cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        best = min(best, (time.perf_counter_ns() - start) / 200 / 1e3)
-    return float(best)
 
 
 def real_video_summary(path: Path) -> dict[str, float]:

@@ -56,6 +56,10 @@ def register(app: typer.Typer) -> None:
             f"2 tactile sensors and 2 cameras at 30 Hz, simulated arm; "
             f"{r['cpu_count']} cores, load average {r['loadavg_1min']}"
         )
+        typer.echo(
+            f"  machine speed reference: cv2.cvtColor BGR->grey 320x240 = "
+            f"{r['reference_cvtcolor_us']:.1f} us (compare figures across machines with this)"
+        )
         for f in (
             Figure("sensor frame captured -> arrows received, p50", lat["p50"], 3.0, "ms"),
             Figure("sensor frame captured -> arrows received, p99", lat["p99"], 10.0, "ms"),

@@ -391,6 +391,9 @@ def run_server_benchmark(
                     slow_read_s=slow_read_s, switch_interval_s=switch_interval_s,
                     tracking_process=tracking_process,
                     calibration_dir=tmp)
+        from tactar.bench._util import machine_reference_us
+
+        reference_us = machine_reference_us()  # before the load: how fast this machine is now
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=_server_process, args=(child, opts), daemon=False)
@@ -415,6 +418,7 @@ def run_server_benchmark(
     }
     figures["load"] = {k: v for k, v in opts.items() if k != "calibration_dir"}
     figures["cpu_count"] = os.cpu_count()
+    figures["reference_cvtcolor_us"] = reference_us
     figures["loadavg_1min"] = round(os.getloadavg()[0], 2)  # other work on the machine
     return figures
 
