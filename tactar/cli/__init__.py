@@ -24,7 +24,7 @@ def _register() -> None:
 
     _tactile.register(app)
     _bench.register(app)
-    for optional in ("_sim", "_serve", "_record"):
+    for optional in ("_sim", "_serve", "_record", "_policy"):
         try:
             module = __import__(f"tactar.cli.{optional}", fromlist=["register"])
         except ModuleNotFoundError as exc:

@@ -435,6 +435,8 @@ class _ZarrOut:
         self.lowdim: dict[str, list[NDArray[Any]]] = {}
         self.shapes: dict[str, tuple[tuple[int, ...], str]] = {}
         self.ends: list[int] = []
+        self.pcas: dict[str, Any] = {}
+        """The PCA of each sensor's ``_marker_offset_emb`` (written to ``meta/pca``)."""
 
     def append(self, arrays: dict[str, Any]) -> None:
         if self.shapes and set(arrays) != set(self.shapes):
@@ -490,6 +492,15 @@ class _ZarrOut:
             compressors=None,
         )
         arr[:] = ends
+        # the embedding's own PCA travels with the data, so a policy trained on the
+        # embedding applies exactly the same projection to live flow
+        for sensor, pca in sorted(self.pcas.items()):
+            group = meta.require_group(f"pca/{sensor}")
+            group.attrs.update({"profile": pca.sensor, "markers": pca.marker_count})
+            for name in ("mean", "components"):
+                value = np.asarray(getattr(pca, name), dtype=np.float64)
+                group.create_array(name, shape=value.shape, dtype=value.dtype,
+                                   compressors=None)[...] = value
         self.root.attrs.update(attrs)
 
 
@@ -603,7 +614,10 @@ def export_zarr(
 
 
 def _export_one(ep: Episode, streams: set[str], cfg: ExportConfig, zout: _ZarrOut) -> EpisodeReport:
-    res = _EpisodeArrays(ep, streams, cfg, _pcas(streams, ep, cfg))
+    pcas = _pcas(streams, ep, cfg)
+    for sensor, pca in pcas.items():
+        zout.pcas.setdefault(sensor, pca)
+    res = _EpisodeArrays(ep, streams, cfg, pcas)
     a, b, trimmed = res.window()
     q = timeline_ns(a, b, cfg.rate_hz)
     base = dict(source=str(ep.path), task=ep.task, label=ep.label, salvaged=not ep.complete)

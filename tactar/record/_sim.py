@@ -61,7 +61,7 @@ class SimRecordConfig:
             raise ConfigError(f"--seconds must be a positive number, got {self.seconds}")
 
 
-def _sensor_key(arm: str, profile: str) -> str:
+def sensor_key(arm: str, profile: str) -> str:
     return f"{arm}_{profile.replace('-', '_')}"
 
 
@@ -91,7 +91,7 @@ def record_sim_episodes(
             camera_fps=config.camera_fps,
         ) as ep:
             task, robot = ep.task, ep.robot
-            sensors = {_sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
+            sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
             cameras = {c.name.replace("/", "_"): c for c in ep.cameras}
             rec_cfg = RecorderConfig(
                 out_dir=config.out_dir,

@@ -114,6 +114,11 @@ def test_tactile_offsets_and_pca_embedding(exported) -> None:
     emb = root["data/left_marker_offset_emb"][:]
     np.testing.assert_allclose(emb, load_pca_for("gelsight-mini").transform(flow), atol=1e-3)
     assert root["data/left_marker_valid"][:].all()
+    # the projection itself travels with the data: a policy applies it to live flow
+    pca = root["meta/pca/left"]
+    assert pca.attrs["profile"] == "gelsight-mini" and pca.attrs["markers"] == flow.shape[1]
+    live = (flow.reshape(len(flow), -1) - pca["mean"][:]) @ pca["components"][:].T
+    np.testing.assert_allclose(live, emb, atol=1e-3)
 
 
 def test_gaps_are_reported_per_episode(exported) -> None:

@@ -1,0 +1,104 @@
+"""``tactar train`` and ``tactar eval``: parse and delegate to :mod:`tactar.policy`."""
+
+from __future__ import annotations
+
+import json
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="also print the result as one JSON line")]
+
+
+def _default_run_dir() -> Path:
+    return Path("runs") / f"rdp-{datetime.now(UTC).strftime('%Y%m%d-%H%M%S')}"
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("train")
+    def train(
+        dataset: Annotated[Path, typer.Argument(help="zarr export (tactar export --to zarr)")],
+        out: Annotated[Path | None, typer.Option(
+            "--out", help="run folder [default: runs/rdp-<UTC time>]")] = None,
+        feedback: Annotated[str, typer.Option(
+            help="fast-policy input: tactile, force or auto")] = "auto",
+        cameras: Annotated[bool, typer.Option(
+            "--cameras/--no-cameras", help="use the dataset's camera images")] = True,
+        tokenizer_epochs: Annotated[int, typer.Option(help="stage 1 epochs")] = 300,
+        diffusion_epochs: Annotated[int, typer.Option(help="stage 2 epochs")] = 300,
+        batch_size: Annotated[int, typer.Option(help="windows per batch")] = 64,
+        horizon: Annotated[int, typer.Option(help="action chunk, steps")] = 32,
+        latent_dim: Annotated[int, typer.Option(help="latent action dimension")] = 8,
+        val_episodes: Annotated[int, typer.Option(help="episodes held out")] = 1,
+        seed: Annotated[int, typer.Option(help="seed")] = 0,
+        device: Annotated[str, typer.Option(help="torch device")] = "cpu",
+        as_json: JsonOpt = False,
+    ) -> None:
+        """Train a Reactive Diffusion Policy (tokenizer, then latent diffusion) on a zarr export.
+
+        Writes RUN/policy.pt, RUN/training.json (figures) and RUN/training.png (curves).
+        """
+        from tactar.policy import ModelConfig, TrainConfig, WindowSpec, train_rdp
+
+        cfg = TrainConfig(
+            dataset=dataset, out_dir=out or _default_run_dir(), feedback=feedback,
+            cameras=cameras, window=WindowSpec(horizon=horizon),
+            model=ModelConfig(latent_dim=latent_dim), tokenizer_epochs=tokenizer_epochs,
+            diffusion_epochs=diffusion_epochs, batch_size=batch_size, val_episodes=val_episodes,
+            seed=seed, device=device,
+        )
+        r = train_rdp(cfg)
+        val = ""
+        if r.val_position_error_mm is not None:
+            val = (f"; held out: tokenizer L1 {r.val_tokenizer_l1:.4f}, "
+                   f"TCP position error {r.val_position_error_mm:.2f} mm")
+        typer.echo(
+            f"{r.checkpoint}: {r.episodes} episodes, {r.windows} windows, "
+            f"{r.tokenizer_steps}+{r.diffusion_steps} steps in {r.seconds:.1f} s; "
+            f"tokenizer L1 {r.tokenizer_l1:.4f}, diffusion loss {r.diffusion_loss:.4f}{val}"
+        )
+        if as_json:
+            d = r.to_dict()
+            d.pop("curves")
+            typer.echo(json.dumps(d))
+
+    @app.command("eval")
+    def eval_(
+        checkpoint: Annotated[Path, typer.Argument(help="policy.pt or its run folder")],
+        task: Annotated[str | None, typer.Option(
+            help="wipe, peel or lift [default: the training data's]")] = None,
+        episodes: Annotated[int, typer.Option(help="number of episodes")] = 3,
+        seed: Annotated[int, typer.Option(help="seed of the first episode")] = 1000,
+        variation: Annotated[str, typer.Option(
+            help="none, before-contact, after-contact")] = "none",
+        seconds: Annotated[float | None, typer.Option(help="simulated seconds per episode")] = None,
+        execute_steps: Annotated[int | None, typer.Option(
+            help="actions of each chunk executed before re-planning [default: 3/4 of it]")] = None,
+        latency_steps: Annotated[int, typer.Option(
+            help="latency matching: first actions of a chunk skipped")] = 0,
+        device: Annotated[str, typer.Option(help="torch device")] = "cpu",
+        as_json: JsonOpt = False,
+    ) -> None:
+        """Run a trained policy in the simulator and score it with the task."""
+        from tactar.policy import EvalConfig, RunnerConfig, evaluate_in_sim
+
+        r = evaluate_in_sim(EvalConfig(
+            checkpoint=checkpoint, task=task, episodes=episodes, seed=seed, variation=variation,
+            seconds=seconds, device=device,
+            runner=RunnerConfig(execute_steps=execute_steps, latency_steps=latency_steps),
+        ))
+        for e in r.episodes:
+            typer.echo(
+                f"  seed {e.seed}: score {e.score:.3f}, max force {e.max_contact_force_n:.1f} N, "
+                f"TCP travel {e.tcp_travel_m:.3f} m, {e.plans} plans, "
+                f"{e.rejected_targets} targets rejected"
+            )
+        typer.echo(
+            f"{r.task} ({r.variation}): mean score {r.mean_score:.3f} over {len(r.episodes)} "
+            f"episodes; slow policy {r.plan_ms_p50:.1f} ms, fast policy {r.act_ms_p50:.2f} ms "
+            "per call (p50)"
+        )
+        if as_json:
+            typer.echo(json.dumps(r.to_dict()))

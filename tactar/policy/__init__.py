@@ -1,0 +1,48 @@
+"""Reactive Diffusion Policy (RDP): a slow latent diffusion policy plans action chunks at
+~1 Hz, a fast asymmetric tokenizer decodes them step by step with the newest tactile /
+force reading at the data rate (24 Hz).
+
+Train on a zarr export (``tactar train DATA.zarr``), run it back in the simulator
+(``tactar eval RUN/policy.pt``) or on any :class:`tactar.robot.Robot` with
+:class:`PolicyRunner`.
+"""
+
+from tactar.policy._data import FeatureSpec, Normalizer, WindowSpec, to_absolute, to_relative
+from tactar.policy._policy import (
+    CHECKPOINT_FORMAT,
+    ModelConfig,
+    Observation,
+    PolicyMeta,
+    RDPModel,
+    RDPPolicy,
+    load_checkpoint,
+    save_checkpoint,
+)
+from tactar.policy._runner import PolicyRunner, RunnerConfig, SensorReadings
+from tactar.policy._sim_eval import EvalConfig, EvalResult, evaluate_in_sim
+from tactar.policy._train import TrainConfig, TrainResult, train_rdp
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "EvalConfig",
+    "EvalResult",
+    "FeatureSpec",
+    "ModelConfig",
+    "Normalizer",
+    "Observation",
+    "PolicyMeta",
+    "PolicyRunner",
+    "RDPModel",
+    "RDPPolicy",
+    "RunnerConfig",
+    "SensorReadings",
+    "TrainConfig",
+    "TrainResult",
+    "WindowSpec",
+    "evaluate_in_sim",
+    "load_checkpoint",
+    "save_checkpoint",
+    "to_absolute",
+    "to_relative",
+    "train_rdp",
+]

@@ -1,0 +1,326 @@
+"""Training windows from a zarr export (docs/data.md), in the policy's own frames and scales.
+
+One window per step ``t`` of an episode: the slow policy's observation history (``obs_steps``
+samples ``obs_stride`` steps apart, ending at ``t``), the action chunk ``t .. t+horizon-1``
+and the fast feedback (tactile PCA or wrench) at the same steps. Indices past an episode's
+ends repeat its first / last row, as in diffusion_policy's sampler.
+
+Relative trajectories (the paper's "relative trajectory"): every pose of a window is
+expressed in the frame of the measured TCP at ``t`` (``T_base^-1 T``), per arm, so the
+same motion learnt at one place of the table applies at another.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tactar.errors import InputError
+from tactar.geometry import rotation_6d, rotation_from_6d
+
+Array = NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Which zarr keys the policy reads, in order (stored in the checkpoint).
+
+    Attributes:
+        arms: arm names, in the order of the ``action`` columns.
+        proprio: per-step low-dim observation keys of the slow policy.
+        feedback: fast-policy input keys (the tactile PCA embeddings or the wrenches).
+        cameras: image keys (``<camera>_img``) of the slow policy.
+        sensors: tactile sensors whose ``_marker_offset_emb`` is used (for the live PCA).
+        rate_hz: the export's step rate.
+    """
+
+    arms: tuple[str, ...]
+    proprio: tuple[str, ...]
+    feedback: tuple[str, ...]
+    cameras: tuple[str, ...]
+    sensors: tuple[str, ...]
+    rate_hz: float
+
+    @property
+    def action_dim(self) -> int:
+        return 10 * len(self.arms)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in self.__dict__.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FeatureSpec:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def choose_features(keys: set[str], *, rate_hz: float, feedback: str = "auto",
+                    cameras: bool = True, wrench_obs: bool = True) -> FeatureSpec:
+    """The default features of a dataset with these ``data/`` keys.
+
+    ``feedback``: "tactile" (every ``*_marker_offset_emb``), "force" (every arm's TCP
+    wrench) or "auto" (tactile when the data has it, else force).
+    """
+    suffix = "_robot_tcp_pose"
+    arms = tuple(sorted(k[: -len(suffix)] for k in keys if k.endswith(suffix)))
+    if not arms:
+        raise InputError("the dataset has no <arm>_robot_tcp_pose key: is it a tactar export?")
+    missing = [f"{a}_{s}" for a in arms for s in ("target_tcp_pose", "target_gripper_width",
+                                                   "robot_gripper_width")
+               if f"{a}_{s}" not in keys]
+    if missing:
+        raise InputError(f"the dataset lacks {', '.join(missing)}")
+    sensors = tuple(sorted(k[: -len("_marker_offset_emb")] for k in keys
+                           if k.endswith("_marker_offset_emb")))
+    tactile = tuple(f"{s}_marker_offset_emb" for s in sensors)
+    wrenches = tuple(f"{a}_robot_tcp_wrench" for a in arms if f"{a}_robot_tcp_wrench" in keys)
+    if feedback == "auto":
+        feedback = "tactile" if tactile else "force"
+    if feedback == "tactile":
+        if not tactile:
+            raise InputError("--feedback tactile: the dataset has no *_marker_offset_emb key")
+        fast = tactile
+    elif feedback == "force":
+        if len(wrenches) != len(arms):
+            raise InputError("--feedback force: the dataset lacks <arm>_robot_tcp_wrench")
+        fast = wrenches
+    else:
+        raise InputError(f"unknown feedback {feedback!r}; use tactile, force or auto")
+    proprio = [f"{a}_robot_tcp_pose" for a in arms] + [f"{a}_robot_gripper_width" for a in arms]
+    if wrench_obs:
+        proprio += list(wrenches)
+    proprio += list(tactile)
+    cams = tuple(sorted(k for k in keys if k.endswith("_img"))) if cameras else ()
+    return FeatureSpec(arms=arms, proprio=tuple(proprio), feedback=fast, cameras=cams,
+                       sensors=sensors, rate_hz=float(rate_hz))
+
+
+# ------------------------------------------------------------------ relative poses
+
+
+def to_relative(pose9: Array, base9: Array) -> Array:
+    """Poses (..., 9) [xyz, 6D] in the frame of ``base9`` (..., 9) (broadcast)."""
+    R_b = rotation_from_6d(base9[..., 3:])
+    R = rotation_from_6d(pose9[..., 3:])
+    p = np.einsum("...ji,...j->...i", R_b, pose9[..., :3] - base9[..., :3])
+    R_rel = np.einsum("...ji,...jk->...ik", R_b, R)
+    return np.concatenate([p, rotation_6d(R_rel)], axis=-1).astype(np.float32)
+
+
+def to_absolute(rel9: Array, base9: Array) -> Array:
+    """Inverse of :func:`to_relative`: poses in the world frame."""
+    R_b = rotation_from_6d(base9[..., 3:])
+    R_rel = rotation_from_6d(rel9[..., 3:])
+    p = np.einsum("...ij,...j->...i", R_b, rel9[..., :3]) + base9[..., :3]
+    R = np.einsum("...ij,...jk->...ik", R_b, R_rel)
+    return np.concatenate([p, rotation_6d(R)], axis=-1).astype(np.float32)
+
+
+# ------------------------------------------------------------------ normaliser
+
+
+@dataclass
+class Normalizer:
+    """Per-dimension affine map of a feature to [-1, 1] (``x * scale + offset``)."""
+
+    scale: Array
+    offset: Array
+
+    @classmethod
+    def fit(cls, x: NDArray[Any], *, eps: float = 1e-4) -> Normalizer:
+        flat = np.asarray(x, dtype=np.float64).reshape(-1, x.shape[-1])
+        lo, hi = flat.min(axis=0), flat.max(axis=0)
+        span = hi - lo
+        # a constant dimension is centred, not blown up
+        scale = np.where(span > eps, 2.0 / np.maximum(span, eps), 1.0)
+        offset = np.where(span > eps, -1.0 - lo * scale, -(lo + hi) / 2.0)
+        return cls(scale.astype(np.float32), offset.astype(np.float32))
+
+    def __call__(self, x: NDArray[Any]) -> Array:
+        return (np.asarray(x, np.float32) * self.scale + self.offset).astype(np.float32)
+
+    def inverse(self, y: NDArray[Any]) -> Array:
+        return ((np.asarray(y, np.float32) - self.offset) / self.scale).astype(np.float32)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"scale": self.scale.tolist(), "offset": self.offset.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Normalizer:
+        return cls(np.asarray(d["scale"], np.float32), np.asarray(d["offset"], np.float32))
+
+
+# ------------------------------------------------------------------ the dataset
+
+
+@dataclass
+class ReplayData:
+    """The arrays of a zarr export held in memory (small: low-dim + downscaled images)."""
+
+    path: Path
+    data: dict[str, NDArray[Any]]
+    episode_ends: NDArray[np.int64]
+    rate_hz: float
+    attrs: dict[str, Any]
+    pcas: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def episodes(self) -> int:
+        return len(self.episode_ends)
+
+    def episode_slices(self) -> list[slice]:
+        starts = np.concatenate([[0], self.episode_ends[:-1]])
+        return [slice(int(a), int(b)) for a, b in zip(starts, self.episode_ends, strict=True)]
+
+
+def load_replay(path: str | Path, *, image_hw: tuple[int, int] = (96, 128),
+                keys: set[str] | None = None) -> ReplayData:
+    """Read a zarr export; images are resized to ``image_hw`` (RGB uint8) on the way in."""
+    import zarr
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: no such dataset (make one with `tactar export DIR --to zarr`)")
+    try:
+        root = zarr.open_group(str(p), mode="r")
+        group = root["data"]
+        ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
+    except Exception as exc:  # zarr raises several kinds for a folder that is not a group
+        raise InputError(f"{p}: not a tactar zarr export ({exc})") from exc
+    names = set(group.keys()) if keys is None else keys & set(group.keys())
+    data: dict[str, NDArray[Any]] = {}
+    for key in sorted(names):
+        arr = group[key]
+        if key.endswith("_img"):
+            data[key] = _resized_images(arr, image_hw)
+        else:
+            data[key] = np.asarray(arr[...])
+    total = int(ends[-1]) if len(ends) else 0
+    for key, value in data.items():
+        if len(value) != total:
+            raise InputError(f"{p}: data/{key} has {len(value)} rows, episode_ends say {total}")
+    pcas: dict[str, dict[str, Any]] = {}
+    if "pca" in root["meta"]:
+        for sensor in root["meta/pca"].group_keys():
+            g = root[f"meta/pca/{sensor}"]
+            pcas[sensor] = {
+                "profile": g.attrs.get("profile", sensor),
+                "mean": np.asarray(g["mean"][...], np.float64),
+                "components": np.asarray(g["components"][...], np.float64),
+            }
+    attrs = dict(root.attrs)
+    return ReplayData(p, data, ends, float(attrs.get("rate_hz", 24.0)), attrs, pcas)
+
+
+def _resized_images(arr: Any, image_hw: tuple[int, int]) -> NDArray[np.uint8]:
+    import cv2
+
+    h, w = image_hw
+    out = np.empty((arr.shape[0], h, w, 3), np.uint8)
+    step = max(1, arr.chunks[0] if hasattr(arr, "chunks") else 64)
+    for a in range(0, arr.shape[0], step):
+        block = np.asarray(arr[a:a + step])
+        for i, img in enumerate(block):
+            out[a + i] = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+    return out
+
+
+@dataclass
+class Windows:
+    """Every training window of a dataset, normalised, as float32 arrays (B first).
+
+    Attributes:
+        proprio: (B, obs_steps, P) slow observation (relative poses where configured).
+        images: {camera key: (B, obs_steps, H, W, 3) uint8}.
+        actions: (B, horizon, A) action chunk (relative to the base pose where configured).
+        feedback: (B, horizon, F) fast input at the action steps.
+        episode: (B,) episode index of each window.
+    """
+
+    proprio: Array
+    images: dict[str, NDArray[np.uint8]]
+    actions: Array
+    feedback: Array
+    episode: NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """How windows are cut: ``obs_steps`` observations ``obs_stride`` apart, ``horizon`` actions."""
+
+    obs_steps: int = 2
+    obs_stride: int = 2
+    horizon: int = 32
+    relative: bool = True
+
+
+def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> Windows:
+    """Un-normalised windows (relative poses applied)."""
+    props, acts, fbs, eps = [], [], [], []
+    images: dict[str, list[NDArray[np.uint8]]] = {c: [] for c in features.cameras}
+    for e, sl in enumerate(replay.episode_slices()):
+        n = sl.stop - sl.start
+        if n < 1:
+            continue
+        t = np.arange(n)
+        obs_idx = np.clip(t[:, None] - spec.obs_stride * np.arange(spec.obs_steps - 1, -1, -1),
+                          0, n - 1)
+        act_idx = np.clip(t[:, None] + np.arange(spec.horizon), 0, n - 1)
+        ep = {k: v[sl] for k, v in replay.data.items()}
+        props.append(episode_proprio(ep, features, obs_idx, relative=spec.relative))
+        acts.append(episode_actions(ep, features, act_idx, t, relative=spec.relative))
+        fbs.append(np.concatenate([ep[k][act_idx].reshape(n, spec.horizon, -1)
+                                   for k in features.feedback], axis=-1).astype(np.float32))
+        for c in features.cameras:
+            images[c].append(ep[c][obs_idx])
+        eps.append(np.full(n, e, np.int64))
+    if not acts:
+        raise InputError(f"{replay.path}: no episode has any step")
+    return Windows(
+        proprio=np.concatenate(props), images={c: np.concatenate(v) for c, v in images.items()},
+        actions=np.concatenate(acts), feedback=np.concatenate(fbs), episode=np.concatenate(eps),
+    )
+
+
+def episode_proprio(ep: dict[str, NDArray[Any]], features: FeatureSpec,
+                    obs_idx: NDArray[np.intp], *, relative: bool) -> Array:
+    """(B, obs_steps, P) proprio features at ``obs_idx`` (B, obs_steps) of one episode."""
+    parts = []
+    for key in features.proprio:
+        x = ep[key][obs_idx].astype(np.float32)
+        x = x.reshape(*obs_idx.shape, -1)
+        if relative and key.endswith("_robot_tcp_pose"):
+            x = to_relative(x, x[:, -1:, :])
+        parts.append(x)
+    return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def episode_actions(ep: dict[str, NDArray[Any]], features: FeatureSpec, act_idx: NDArray[np.intp],
+                    base_idx: NDArray[np.intp], *, relative: bool) -> Array:
+    """(B, horizon, 10 * arms) commanded pose + width per arm, relative to the base TCP."""
+    parts = []
+    for arm in features.arms:
+        pose = ep[f"{arm}_target_tcp_pose"][act_idx].astype(np.float32)
+        if relative:
+            base = ep[f"{arm}_robot_tcp_pose"][base_idx].astype(np.float32)[:, None, :]
+            pose = to_relative(pose, base)
+        width = ep[f"{arm}_target_gripper_width"][act_idx].astype(np.float32)
+        parts += [pose, width.reshape(*act_idx.shape, 1)]
+    return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def action_to_targets(action: NDArray[Any], base: dict[str, NDArray[Any]], features: FeatureSpec,
+                      *, relative: bool) -> dict[str, tuple[Array, float]]:
+    """One (A,) action -> {arm: (world pose9, gripper width m)}."""
+    out = {}
+    for i, arm in enumerate(features.arms):
+        a = np.asarray(action[10 * i: 10 * i + 10], np.float32)
+        pose = to_absolute(a[:9], np.asarray(base[arm], np.float32)) if relative else a[:9]
+        out[arm] = (pose, float(a[9]))
+    return out

@@ -1,0 +1,318 @@
+"""The Reactive Diffusion Policy: its configuration, its networks, its checkpoint file and
+its run-time use (slow plan at ~1 Hz, fast action at the feedback rate).
+
+A checkpoint is one ``torch.save`` file of tensors and a JSON string (no pickled objects:
+it loads with ``torch.load(..., weights_only=True)``). It carries everything needed to act
+on live data: the feature keys, the normalisers, the latent scale and each tactile
+sensor's PCA, so the embedding of live marker flow is exactly the one trained on.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import Tensor, nn
+
+from tactar.errors import InputError
+from tactar.policy._data import FeatureSpec, Normalizer, WindowSpec, action_to_targets, to_relative
+from tactar.policy._diffusion import DiffusionConfig, LatentDiffusion
+from tactar.policy._tokenizer import AsymmetricTokenizer, TokenizerConfig
+from tactar.policy._vision import ImageEncoder
+
+CHECKPOINT_FORMAT = "tactar-rdp/1"
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of the networks (defaults: the paper's tokenizer; a CPU-sized U-Net).
+
+    Attributes:
+        hidden_dim / latent_dim / downsample / kl_weight: the asymmetric tokenizer.
+        down_dims / kernel_size: the slow policy's 1D U-Net (the paper: 512, 1024, 2048 on a GPU).
+        train_diffusion_steps / inference_diffusion_steps: DDPM / DDIM steps (paper 100 / 8).
+        image_hw: camera images are resized to this (H, W) for the image encoder.
+        image_feature_dim: features per camera image.
+    """
+
+    hidden_dim: int = 32
+    latent_dim: int = 8
+    downsample: int = 4
+    kl_weight: float = 1e-6
+    down_dims: tuple[int, ...] = (64, 128)
+    kernel_size: int = 3
+    train_diffusion_steps: int = 100
+    inference_diffusion_steps: int = 8
+    image_hw: tuple[int, int] = (96, 128)
+    image_feature_dim: int = 64
+
+
+class RDPModel(nn.Module):
+    """Tokenizer (fast), latent diffusion (slow) and the slow policy's observation encoder."""
+
+    def __init__(self, features: FeatureSpec, window: WindowSpec, model: ModelConfig,
+                 proprio_dim: int, feedback_dim: int) -> None:
+        super().__init__()
+        self.tokenizer = AsymmetricTokenizer(TokenizerConfig(
+            action_dim=features.action_dim, feedback_dim=feedback_dim, horizon=window.horizon,
+            downsample=model.downsample, hidden_dim=model.hidden_dim,
+            latent_dim=model.latent_dim, kl_weight=model.kl_weight))
+        self.cameras = nn.ModuleDict({
+            _module_name(c): ImageEncoder(model.image_feature_dim) for c in features.cameras
+        })
+        self.camera_keys = features.cameras
+        per_step = proprio_dim + model.image_feature_dim * len(features.cameras)
+        cond_dim = window.obs_steps * per_step
+        self.diffusion = LatentDiffusion(DiffusionConfig(
+            latent_steps=window.horizon // model.downsample, latent_dim=model.latent_dim,
+            cond_dim=cond_dim, down_dims=tuple(model.down_dims), kernel_size=model.kernel_size,
+            train_steps=model.train_diffusion_steps,
+            inference_steps=model.inference_diffusion_steps))
+
+    def condition(self, proprio: Tensor, images: dict[str, Tensor]) -> Tensor:
+        """(B, To, P) normalised proprio + {camera: (B, To, H, W, 3) uint8} -> (B, C)."""
+        b, to = proprio.shape[:2]
+        parts = [proprio.reshape(b, -1)]
+        for key in self.camera_keys:
+            img = images[key].reshape(b * to, *images[key].shape[2:])
+            x = img.permute(0, 3, 1, 2).float() / 255.0
+            parts.append(self.cameras[_module_name(key)](x).reshape(b, -1))
+        return torch.cat(parts, dim=-1)
+
+
+def _module_name(key: str) -> str:
+    return key.replace(".", "_")
+
+
+@dataclass
+class PolicyMeta:
+    """What a checkpoint says besides the weights (the JSON half of the file)."""
+
+    features: FeatureSpec
+    window: WindowSpec
+    model: ModelConfig
+    proprio_norm: Normalizer
+    action_norm: Normalizer
+    feedback_norm: Normalizer
+    latent_mean: NDArray[np.float32]
+    latent_std: NDArray[np.float32]
+    pcas: dict[str, dict[str, Any]] = field(default_factory=dict)
+    training: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def proprio_dim(self) -> int:
+        return int(self.proprio_norm.scale.shape[0])
+
+    @property
+    def feedback_dim(self) -> int:
+        return int(self.feedback_norm.scale.shape[0])
+
+    def to_json(self) -> str:
+        return json.dumps({
+            "features": self.features.to_dict(),
+            "window": asdict(self.window),
+            "model": asdict(self.model),
+            "proprio_norm": self.proprio_norm.to_dict(),
+            "action_norm": self.action_norm.to_dict(),
+            "feedback_norm": self.feedback_norm.to_dict(),
+            "latent_mean": self.latent_mean.tolist(),
+            "latent_std": self.latent_std.tolist(),
+            "pcas": {s: {"profile": p["profile"], "mean": np.asarray(p["mean"]).tolist(),
+                         "components": np.asarray(p["components"]).tolist()}
+                     for s, p in self.pcas.items()},
+            "training": self.training,
+        })
+
+    @classmethod
+    def from_json(cls, text: str) -> PolicyMeta:
+        d = json.loads(text)
+        model = d["model"]
+        model["down_dims"] = tuple(model["down_dims"])
+        model["image_hw"] = tuple(model["image_hw"])
+        return cls(
+            features=FeatureSpec.from_dict(d["features"]),
+            window=WindowSpec(**d["window"]),
+            model=ModelConfig(**model),
+            proprio_norm=Normalizer.from_dict(d["proprio_norm"]),
+            action_norm=Normalizer.from_dict(d["action_norm"]),
+            feedback_norm=Normalizer.from_dict(d["feedback_norm"]),
+            latent_mean=np.asarray(d["latent_mean"], np.float32),
+            latent_std=np.asarray(d["latent_std"], np.float32),
+            pcas={s: {"profile": p["profile"], "mean": np.asarray(p["mean"]),
+                      "components": np.asarray(p["components"])} for s, p in d["pcas"].items()},
+            training=d.get("training", {}),
+        )
+
+
+def build_model(meta: PolicyMeta) -> RDPModel:
+    return RDPModel(meta.features, meta.window, meta.model, meta.proprio_dim, meta.feedback_dim)
+
+
+def save_checkpoint(path: str | Path, model: RDPModel, meta: PolicyMeta) -> Path:
+    """Write atomically (a killed trainer never leaves a half checkpoint)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".partial")
+    torch.save({"format": CHECKPOINT_FORMAT, "meta": meta.to_json(),
+                "state_dict": model.state_dict()}, tmp)
+    tmp.replace(p)
+    return p
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[RDPModel, PolicyMeta]:
+    p = Path(path)
+    if p.is_dir():
+        p = p / "policy.pt"
+    if not p.is_file():
+        raise InputError(f"{p}: no such checkpoint (train one with `tactar train DATA.zarr`)")
+    try:
+        blob = torch.load(p, map_location=device, weights_only=True)
+    except Exception as exc:
+        raise InputError(f"{p}: not a tactar policy checkpoint ({exc})") from exc
+    if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
+        fmt = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+        raise InputError(f"{p}: format {fmt!r}, expected {CHECKPOINT_FORMAT!r}")
+    meta = PolicyMeta.from_json(blob["meta"])
+    model = build_model(meta).to(device)
+    model.load_state_dict(blob["state_dict"])
+    model.eval()
+    return model, meta
+
+
+# ------------------------------------------------------------------ run time
+
+
+@dataclass
+class Observation:
+    """One step's raw observation, keyed like the dataset (``<arm>_robot_tcp_pose`` ...).
+
+    ``values`` holds the low-dim keys the policy reads (including the feedback keys) and
+    ``images`` the camera keys (RGB uint8 at any size).
+    """
+
+    values: dict[str, NDArray[Any]]
+    images: dict[str, NDArray[np.uint8]] = field(default_factory=dict)
+
+
+class RDPPolicy:
+    """Acts with a trained checkpoint: ``plan`` at the slow rate, ``act`` at the fast rate.
+
+    Feed every step's observation with :meth:`observe`; call :meth:`plan` when a new chunk
+    is due (it reads the history), then :meth:`act` once per step with the newest feedback.
+    Poses in and out are in the robot world frame.
+    """
+
+    def __init__(self, model: RDPModel, meta: PolicyMeta, *, device: str = "cpu",
+                 seed: int = 0) -> None:
+        self.model, self.meta, self.device = model, meta, device
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+        w = meta.window
+        self._history: list[Observation] = []
+        self._keep = (w.obs_steps - 1) * w.obs_stride + 1
+        self._state: Any = None
+        self._base: dict[str, NDArray[np.float32]] = {}
+        self.plans = 0
+
+    @classmethod
+    def load(cls, path: str | Path, *, device: str = "cpu", seed: int = 0) -> RDPPolicy:
+        model, meta = load_checkpoint(path, device)
+        return cls(model, meta, device=device, seed=seed)
+
+    @property
+    def features(self) -> FeatureSpec:
+        return self.meta.features
+
+    @property
+    def horizon(self) -> int:
+        return self.meta.window.horizon
+
+    def reset(self) -> None:
+        self._history.clear()
+        self._state = None
+        self._base = {}
+
+    def observe(self, obs: Observation) -> None:
+        missing = [k for k in (*self.features.proprio, *self.features.feedback)
+                   if k not in obs.values]
+        missing += [k for k in self.features.cameras if k not in obs.images]
+        if missing:
+            raise InputError(f"observation lacks {', '.join(missing)}")
+        self._history.append(obs)
+        del self._history[: -self._keep]
+
+    def _window(self) -> list[Observation]:
+        w = self.meta.window
+        n = len(self._history)
+        idx = [max(0, n - 1 - w.obs_stride * k) for k in range(w.obs_steps - 1, -1, -1)]
+        return [self._history[i] for i in idx]
+
+    @torch.no_grad()
+    def plan(self) -> None:
+        """Sample a latent chunk from the observation history (the slow policy)."""
+        if not self._history:
+            raise RuntimeError("observe() at least one step before plan()")
+        window = self._window()
+        ep = {k: np.stack([np.asarray(o.values[k], np.float32).reshape(-1) for o in window])[None]
+              for k in self.features.proprio}
+        parts = []
+        for key in self.features.proprio:
+            x = ep[key]
+            if self.meta.window.relative and key.endswith("_robot_tcp_pose"):
+                x = to_relative(x, x[:, -1:, :])
+            parts.append(x)
+        proprio = self.meta.proprio_norm(np.concatenate(parts, axis=-1))
+        images = {k: torch.from_numpy(np.stack([_resize(o.images[k], self.meta.model.image_hw)
+                                                for o in window])[None]).to(self.device)
+                  for k in self.features.cameras}
+        cond = self.model.condition(torch.from_numpy(proprio).to(self.device), images)
+        z = self.model.diffusion.sample(cond, generator=self.generator)
+        z = z * torch.from_numpy(self.meta.latent_std).to(z) + torch.from_numpy(
+            self.meta.latent_mean).to(z)
+        self._state = self.model.tokenizer.start(z)
+        latest = self._history[-1]
+        self._base = {a: np.asarray(latest.values[f"{a}_robot_tcp_pose"], np.float32)
+                      for a in self.features.arms}
+        self.plans += 1
+
+    @property
+    def steps_left(self) -> int:
+        """Actions left in the current chunk (0 before the first plan)."""
+        return 0 if self._state is None else self.horizon - self._state.step
+
+    @torch.no_grad()
+    def act(self, obs: Observation | None = None) -> dict[str, tuple[NDArray[np.float32], float]]:
+        """The next action of the chunk, corrected by the newest feedback (the fast policy).
+
+        ``obs`` (default: the last observed) supplies the feedback keys. Returns
+        ``{arm: (pose9 in world, gripper width m)}``.
+        """
+        if self._state is None or self.steps_left <= 0:
+            raise RuntimeError("no plan left: call plan() first")
+        o = obs if obs is not None else self._history[-1]
+        fb = np.concatenate([np.asarray(o.values[k], np.float32).reshape(-1)
+                             for k in self.features.feedback])
+        fb_t = torch.from_numpy(self.meta.feedback_norm(fb))[None].to(self.device)
+        action, self._state = self.model.tokenizer.step(self._state, fb_t)
+        a = self.meta.action_norm.inverse(action[0].cpu().numpy())
+        if not np.all(np.isfinite(a)):
+            raise FloatingPointError("the policy produced a non-finite action")
+        return action_to_targets(a, self._base, self.features, relative=self.meta.window.relative)
+
+    def skip(self, steps: int) -> None:
+        """Latency matching: drop the first ``steps`` actions of the chunk, fed the latest
+        feedback (they are already in the past when the plan arrives)."""
+        for _ in range(min(steps, max(0, self.steps_left - 1))):
+            self.act()
+
+
+def _resize(image: NDArray[np.uint8], hw: tuple[int, int]) -> NDArray[np.uint8]:
+    import cv2
+
+    if image.shape[:2] == tuple(hw):
+        return np.asarray(image, np.uint8)
+    return cv2.resize(image, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)

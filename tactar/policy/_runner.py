@@ -1,0 +1,141 @@
+"""Drives any :class:`tactar.robot.Robot` with a trained policy, the way teleoperation does:
+TCP pose targets and gripper commands through the same interface and its safety checks.
+
+The runner is stepped at the dataset's rate (24 Hz): each step it reads the robot and
+the sensors into the dataset's keys, re-plans with the slow policy when the executed part
+of the chunk is used up, and sends the fast policy's action for this step.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tactar.errors import InputError
+from tactar.geometry import Transform, matrix_to_quat, quat_to_matrix, rotation_6d, rotation_from_6d
+from tactar.policy._policy import Observation, RDPPolicy
+from tactar.robot import GripperCommand, Robot
+
+
+class SensorReadings(Protocol):
+    """Where the runner gets what the robot does not know (by the dataset's names)."""
+
+    def marker_flow(self, sensor: str) -> NDArray[np.floating] | None:
+        """Latest raw marker flow (N, 2) in working-image pixels, or None before the first."""
+
+    def camera_rgb(self, camera: str) -> NDArray[np.uint8] | None:
+        """Latest RGB image of ``camera`` (the dataset key without ``_img``), or None."""
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    """How the chunks are executed.
+
+    Attributes:
+        execute_steps: actions of each chunk executed before the next plan (the slow rate is
+            rate / execute_steps: 24 of 32 at 24 Hz = 1 Hz); None = three quarters of the chunk.
+        latency_steps: latency matching: the first actions of a new chunk that are already
+            past when it arrives (inference + transport time x rate) are skipped.
+        gripper_max_force_n: force limit of gripper closing.
+    """
+
+    execute_steps: int | None = None
+    latency_steps: int = 0
+    gripper_max_force_n: float = 25.0
+
+
+@dataclass
+class RunnerStats:
+    steps: int = 0
+    plans: int = 0
+    rejected_targets: int = 0
+    plan_ms: list[float] = field(default_factory=list)
+    act_ms: list[float] = field(default_factory=list)
+
+
+class PolicyRunner:
+    """Steps a policy against a robot; call :meth:`step` at ``policy.features.rate_hz``."""
+
+    def __init__(self, policy: RDPPolicy, robot: Robot, readings: SensorReadings,
+                 config: RunnerConfig | None = None) -> None:
+        self.policy, self.robot, self.readings = policy, robot, readings
+        self.config = config or RunnerConfig()
+        self.execute_steps = self.config.execute_steps or max(1, 3 * policy.horizon // 4)
+        if not 1 <= self.execute_steps <= policy.horizon:
+            raise InputError(f"execute_steps must be in 1..{policy.horizon} (the chunk)")
+        if not 0 <= self.config.latency_steps < self.execute_steps:
+            raise InputError(f"latency_steps must be in 0..{self.execute_steps - 1}")
+        missing = [a for a in policy.features.arms if a not in robot.arm_names]
+        if missing:
+            raise InputError(
+                f"the policy drives arm(s) {', '.join(missing)} that the robot does not have "
+                f"(it has {', '.join(robot.arm_names)})"
+            )
+        self.stats = RunnerStats()
+        self._executed = 0
+
+    def observation(self) -> Observation:
+        """This step's observation under the dataset's keys (docs/data.md)."""
+        f, meta = self.policy.features, self.policy.meta
+        values: dict[str, Any] = {}
+        for arm in f.arms:
+            s = self.robot.get_state(arm)
+            R = quat_to_matrix(s.T_world_tcp.quat_wxyz)
+            values[f"{arm}_robot_tcp_pose"] = np.concatenate([s.T_world_tcp.position,
+                                                              rotation_6d(R)])
+            values[f"{arm}_robot_gripper_width"] = np.array([s.gripper_width_m])
+            values[f"{arm}_robot_gripper_force"] = np.array([s.gripper_force_n])
+            values[f"{arm}_robot_tcp_wrench"] = np.asarray(s.wrench_tcp, np.float64)
+        for sensor in f.sensors:
+            pca = meta.pcas[sensor]
+            flow = self.readings.marker_flow(sensor)
+            n = pca["mean"].shape[0] // 2
+            flow = np.zeros((n, 2)) if flow is None else np.asarray(flow, np.float64)
+            if flow.shape != (n, 2):
+                raise InputError(f"sensor {sensor}: flow of shape {flow.shape}, the policy's "
+                                 f"PCA expects ({n}, 2)")
+            values[f"{sensor}_marker_offset_emb"] = (flow.reshape(-1) - pca["mean"]) @ \
+                pca["components"].T
+        images = {}
+        for key in f.cameras:
+            img = self.readings.camera_rgb(key[: -len("_img")])
+            if img is None:
+                raise InputError(f"camera {key[:-4]} has no image yet")
+            images[key] = img
+        return Observation(values, images)
+
+    def step(self) -> None:
+        """One policy step: observe, plan when due, send this step's action."""
+        cfg = self.config
+        obs = self.observation()
+        self.policy.observe(obs)
+        if self.policy.steps_left == 0 or self._executed >= self.execute_steps:
+            t0 = time.perf_counter()
+            self.policy.plan()
+            self.policy.skip(cfg.latency_steps)
+            self.stats.plan_ms.append((time.perf_counter() - t0) * 1e3)
+            self.stats.plans += 1
+            self._executed = 0
+        t0 = time.perf_counter()
+        try:
+            targets = self.policy.act(obs)
+        except FloatingPointError:
+            self.hold()
+            raise
+        self.stats.act_ms.append((time.perf_counter() - t0) * 1e3)
+        for arm, (pose9, width) in targets.items():
+            T = Transform(position=pose9[:3].astype(np.float64),
+                          quat_wxyz=matrix_to_quat(rotation_from_6d(pose9[3:])))
+            if self.robot.set_tcp_target(arm, T) is None:
+                self.stats.rejected_targets += 1
+            self.robot.set_gripper(arm, GripperCommand(max(0.0, width), cfg.gripper_max_force_n))
+        self._executed += 1
+        self.stats.steps += 1
+
+    def hold(self) -> None:
+        for arm in self.policy.features.arms:
+            self.robot.hold(arm)

@@ -1,0 +1,171 @@
+"""``tactar eval``: a trained policy run back in the simulator, scored by the task.
+
+The simulated pads give the same ground-truth marker flow the scripted demonstrations
+were recorded with (``tactar record --sim``), the wrist cameras the same renders, and the
+policy drives the arm through ``Robot`` like a teleoperator would (safety checks included).
+The simulation waits for the policy (no latency in simulated time).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tactar.errors import ConfigError, InputError
+from tactar.policy._policy import RDPPolicy
+from tactar.policy._runner import PolicyRunner, RunnerConfig
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation episodes.
+
+    Attributes:
+        checkpoint: ``policy.pt`` or the training folder.
+        task: simulated task; None = the task the training data was recorded on.
+        episodes: number of episodes; episode k uses seed ``seed + k`` (unseen in training
+            when the demonstrations used seeds below it).
+        seed: first seed.
+        variation: "none", "before-contact" or "after-contact".
+        seconds: simulated seconds per episode (None: the task's default).
+        runner: chunk execution (execute_steps, latency_steps).
+        device: torch device.
+        progress: show a progress bar.
+    """
+
+    checkpoint: Path
+    task: str | None = None
+    episodes: int = 3
+    seed: int = 1000
+    variation: str = "none"
+    seconds: float | None = None
+    runner: RunnerConfig = field(default_factory=RunnerConfig)
+    device: str = "cpu"
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
+        if self.seconds is not None and not (math.isfinite(self.seconds) and self.seconds > 0):
+            raise ConfigError(f"--seconds must be a positive number, got {self.seconds}")
+
+
+@dataclass
+class EpisodeScore:
+    seed: int
+    score: float
+    max_contact_force_n: float
+    tcp_travel_m: float
+    steps: int
+    plans: int
+    rejected_targets: int
+
+
+@dataclass
+class EvalResult:
+    """Per-episode scores and the policy's inference times (``to_dict()`` is ``--json``)."""
+
+    task: str
+    variation: str
+    episodes: list[EpisodeScore]
+    plan_ms_p50: float
+    act_ms_p50: float
+
+    @property
+    def mean_score(self) -> float:
+        return float(np.mean([e.score for e in self.episodes]))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["mean_score"] = self.mean_score
+        return d
+
+
+class _SimReadings:
+    """The simulated pads and cameras under the dataset's names."""
+
+    def __init__(self, sensors: dict[str, Any], cameras: dict[str, Any]) -> None:
+        self.sensors, self.cameras = sensors, cameras
+
+    def marker_flow(self, sensor: str) -> NDArray[np.floating] | None:
+        sample = self.sensors[sensor].latest
+        return None if sample is None else sample.flow_px
+
+    def camera_rgb(self, camera: str) -> NDArray[np.uint8] | None:
+        frame = self.cameras[camera].read()
+        return None if frame is None else np.ascontiguousarray(frame.image[:, :, ::-1])
+
+
+def _training_task(policy: RDPPolicy) -> str | None:
+    return policy.meta.training.get("task")
+
+
+def evaluate_in_sim(config: EvalConfig) -> EvalResult:
+    """Run ``config.episodes`` episodes and score them."""
+    from tqdm import tqdm
+
+    import tactar.sim  # noqa: F401  - sets MUJOCO_GL before mujoco loads
+    from tactar.record._sim import sensor_key
+    from tactar.sim import open_episode
+
+    policy = RDPPolicy.load(config.checkpoint, device=config.device)
+    task = config.task or _training_task(policy)
+    if task is None:
+        raise ConfigError("the checkpoint does not say its task: pass --task")
+    f = policy.features
+    scores: list[EpisodeScore] = []
+    plan_ms: list[float] = []
+    act_ms: list[float] = []
+    for k in tqdm(range(config.episodes), desc=f"eval {task}", unit="episode",
+                  disable=not config.progress):
+        seed = config.seed + k
+        with open_episode(task, variation=config.variation, seed=seed,
+                          tactile=bool(f.sensors), tactile_images=False,
+                          cameras=bool(f.cameras), camera_size=(320, 240),
+                          camera_fps=30.0) as ep:
+            sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
+            cameras = {c.name.replace("/", "_"): c for c in ep.cameras}
+            absent = [s for s in f.sensors if s not in sensors]
+            absent += [c for c in f.cameras if c[: -len("_img")] not in cameras]
+            if absent:
+                raise InputError(f"the {task} scene has no {', '.join(absent)} "
+                                 "that the policy was trained with")
+            policy.reset()
+            runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, cameras),
+                                  config.runner)
+            scores.append(_run_episode(ep, runner, config, seed))
+            plan_ms += runner.stats.plan_ms
+            act_ms += runner.stats.act_ms
+    return EvalResult(task=task, variation=config.variation, episodes=scores,
+                      plan_ms_p50=float(np.median(plan_ms)) if plan_ms else float("nan"),
+                      act_ms_p50=float(np.median(act_ms)) if act_ms else float("nan"))
+
+
+def _run_episode(ep: Any, runner: PolicyRunner, config: EvalConfig, seed: int) -> EpisodeScore:
+    robot, task = ep.robot, ep.task
+    seconds = config.seconds if config.seconds is not None else task.default_seconds
+    n_ticks = max(1, round(seconds / robot.control_dt_s))
+    period_ns = round(1e9 / runner.policy.features.rate_hz)
+    next_ns = robot.time_ns
+    max_force, travel = 0.0, 0.0
+    last = {a: robot.get_state(a).T_world_tcp.position.copy() for a in robot.arm_names}
+    for _ in range(n_ticks):
+        if robot.time_ns >= next_ns:
+            next_ns += period_ns
+            runner.step()
+        robot.step()
+        for arm in robot.arm_names:
+            w = robot.arm_handles(arm).wrench
+            max_force = max(max_force, math.sqrt(float(w[:3] @ w[:3])))
+            p = robot.get_state(arm).T_world_tcp.position
+            travel += float(np.linalg.norm(p - last[arm]))
+            last[arm] = p.copy()
+    s = runner.stats
+    return EpisodeScore(seed=seed, score=float(task.score()),
+                        max_contact_force_n=round(max_force, 3), tcp_travel_m=round(travel, 4),
+                        steps=s.steps, plans=s.plans, rejected_targets=s.rejected_targets)

@@ -1,0 +1,354 @@
+"""``tactar train``: the two training stages of RDP on a zarr export.
+
+Stage 1 fits the asymmetric tokenizer (fast policy) on action chunks and their feedback;
+stage 2 freezes it, encodes every chunk to its latent and fits the latent diffusion
+policy (slow policy) on the observations. Writes ``policy.pt`` (after each stage, so a
+stopped run keeps stage 1), ``training.json`` (figures) and ``training.png`` (curves).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from tactar.errors import ConfigError, InputError
+from tactar.policy._data import (
+    Normalizer,
+    Windows,
+    WindowSpec,
+    choose_features,
+    load_replay,
+    raw_windows,
+)
+from tactar.policy._policy import ModelConfig, PolicyMeta, RDPModel, build_model, save_checkpoint
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run.
+
+    Attributes:
+        dataset: the zarr export (``tactar export DIR --to zarr``).
+        out_dir: where ``policy.pt``, ``training.json`` and ``training.png`` go.
+        feedback: fast-policy input: "tactile", "force" or "auto".
+        cameras: use the dataset's camera images in the slow policy.
+        window / model: window cutting and network sizes.
+        tokenizer_epochs / diffusion_epochs: passes over all windows per stage.
+        batch_size, *_lr, *_weight_decay: AdamW with a cosine schedule and warm-up.
+        ema_decay: exponential average of the slow policy's weights used for inference.
+        val_episodes: episodes held out for validation figures (0: none).
+        seed: seeds the split, the initialisation and the batches.
+        device: torch device ("cpu", "cuda").
+        progress: show progress bars.
+    """
+
+    dataset: Path
+    out_dir: Path
+    feedback: str = "auto"
+    cameras: bool = True
+    window: WindowSpec = field(default_factory=WindowSpec)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    tokenizer_epochs: int = 300
+    diffusion_epochs: int = 300
+    batch_size: int = 64
+    tokenizer_lr: float = 1e-3
+    diffusion_lr: float = 3e-4
+    tokenizer_weight_decay: float = 1e-4
+    diffusion_weight_decay: float = 1e-6
+    ema_decay: float = 0.995
+    val_episodes: int = 1
+    seed: int = 0
+    device: str = "cpu"
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("tokenizer_epochs", "diffusion_epochs"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0")
+        if self.batch_size < 1:
+            raise ConfigError("batch_size must be >= 1")
+        if self.window.horizon % self.model.downsample:
+            raise ConfigError(
+                f"horizon {self.window.horizon} is not a multiple of the tokenizer's "
+                f"downsample {self.model.downsample}"
+            )
+
+
+@dataclass
+class TrainResult:
+    """Figures of a run (also written to ``training.json``)."""
+
+    checkpoint: Path
+    episodes: int
+    windows: int
+    val_windows: int
+    seconds: float
+    tokenizer_steps: int
+    diffusion_steps: int
+    tokenizer_l1: float
+    diffusion_loss: float
+    val_tokenizer_l1: float | None = None
+    val_position_error_mm: float | None = None
+    curves: dict[str, list[float]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["checkpoint"] = str(self.checkpoint)
+        return d
+
+
+def _tensors(w: Windows, idx: np.ndarray, device: str) -> dict[str, Any]:
+    return {
+        "proprio": torch.from_numpy(w.proprio[idx]).to(device),
+        "actions": torch.from_numpy(w.actions[idx]).to(device),
+        "feedback": torch.from_numpy(w.feedback[idx]).to(device),
+        "images": {k: torch.from_numpy(v[idx]).to(device) for k, v in w.images.items()},
+    }
+
+
+def _normalised(w: Windows, meta: PolicyMeta) -> Windows:
+    return Windows(proprio=meta.proprio_norm(w.proprio), images=w.images,
+                   actions=meta.action_norm(w.actions), feedback=meta.feedback_norm(w.feedback),
+                   episode=w.episode)
+
+
+def _subset(w: Windows, mask: np.ndarray) -> Windows:
+    return Windows(w.proprio[mask], {k: v[mask] for k, v in w.images.items()}, w.actions[mask],
+                   w.feedback[mask], w.episode[mask])
+
+
+def _schedule(opt: torch.optim.Optimizer, total: int, warmup: int) -> Callable[[int], None]:
+    base = [g["lr"] for g in opt.param_groups]
+
+    def set_step(step: int) -> None:
+        if step < warmup:
+            f = (step + 1) / warmup
+        else:
+            f = 0.5 * (1 + math.cos(math.pi * min(1.0, (step - warmup) / max(1, total - warmup))))
+        for g, lr in zip(opt.param_groups, base, strict=True):
+            g["lr"] = lr * f
+
+    return set_step
+
+
+def _batches(n: int, batch: int, rng: np.random.Generator) -> list[np.ndarray]:
+    order = rng.permutation(n)
+    return [order[i: i + batch] for i in range(0, n, batch)]
+
+
+def train_rdp(config: TrainConfig) -> TrainResult:
+    """Run both stages; see the module docstring."""
+    t0 = time.perf_counter()
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    replay = load_replay(config.dataset, image_hw=config.model.image_hw)
+    features = choose_features(set(replay.data), rate_hz=replay.rate_hz,
+                               feedback=config.feedback, cameras=config.cameras)
+    missing_pca = [s for s in features.sensors if s not in replay.pcas]
+    if missing_pca:
+        raise InputError(
+            f"{config.dataset}: no meta/pca for {', '.join(missing_pca)}; re-export it with "
+            "this tactar version so the policy can embed live marker flow the same way"
+        )
+    windows = raw_windows(replay, features, config.window)
+    n_val_eps = min(config.val_episodes, replay.episodes - 1)
+    val_eps = rng.choice(replay.episodes, size=n_val_eps, replace=False) if n_val_eps > 0 else []
+    is_val = np.isin(windows.episode, val_eps)
+    train_w, val_w = _subset(windows, ~is_val), _subset(windows, is_val)
+    meta = PolicyMeta(
+        features=features, window=config.window, model=config.model,
+        proprio_norm=Normalizer.fit(train_w.proprio), action_norm=Normalizer.fit(train_w.actions),
+        feedback_norm=Normalizer.fit(train_w.feedback),
+        latent_mean=np.zeros(config.model.latent_dim, np.float32),
+        latent_std=np.ones(config.model.latent_dim, np.float32),
+        pcas={s: replay.pcas[s] for s in features.sensors},
+        training={"dataset": str(config.dataset), "episodes": replay.episodes,
+                  "task": _main_task(replay.attrs),
+                  "val_episodes": [int(e) for e in val_eps], "seed": config.seed},
+    )
+    train_n, val_n = _normalised(train_w, meta), _normalised(val_w, meta)
+    model = build_model(meta).to(config.device)
+    out = Path(config.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = out / "policy.pt"
+    curves: dict[str, list[float]] = {"tokenizer_l1": [], "diffusion_loss": []}
+
+    tok_steps = _train_tokenizer(model, train_n, config, rng, curves)
+    model.eval()
+    latents = _encode_all(model, train_n, config)
+    meta.latent_mean = latents.mean(axis=(0, 1)).astype(np.float32)
+    meta.latent_std = np.maximum(latents.std(axis=(0, 1)), 1e-3).astype(np.float32)
+    save_checkpoint(ckpt, model, meta)
+
+    ema = _train_diffusion(model, train_n, latents, meta, config, rng, curves)
+    model.diffusion.load_state_dict(ema["diffusion"])
+    model.cameras.load_state_dict(ema["cameras"])
+    model.eval()
+    save_checkpoint(ckpt, model, meta)
+
+    result = TrainResult(
+        checkpoint=ckpt, episodes=replay.episodes, windows=len(train_n), val_windows=len(val_n),
+        seconds=round(time.perf_counter() - t0, 2), tokenizer_steps=tok_steps,
+        diffusion_steps=ema["steps"],
+        tokenizer_l1=_mean_tail(curves["tokenizer_l1"]),
+        diffusion_loss=_mean_tail(curves["diffusion_loss"]), curves=curves,
+    )
+    if len(val_n):
+        result.val_tokenizer_l1, result.val_position_error_mm = _validate(model, meta, val_n,
+                                                                          config)
+    (out / "training.json").write_text(json.dumps(result.to_dict(), indent=1))
+    _plot(curves, out / "training.png")
+    return result
+
+
+def _main_task(attrs: dict[str, Any]) -> str | None:
+    tasks = [e.get("task") for e in attrs.get("episodes", []) if e.get("task") not in (None, "?")]
+    return max(set(tasks), key=tasks.count) if tasks else None
+
+
+def _mean_tail(values: list[float], n: int = 10) -> float:
+    return float(np.mean(values[-n:])) if values else float("nan")
+
+
+def _progress(total: int, desc: str, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="step", disable=not enabled, dynamic_ncols=True)
+
+
+def _train_tokenizer(model: RDPModel, w: Windows, cfg: TrainConfig, rng: np.random.Generator,
+                     curves: dict[str, list[float]]) -> int:
+    tok = model.tokenizer
+    opt = torch.optim.AdamW(tok.parameters(), lr=cfg.tokenizer_lr,
+                            weight_decay=cfg.tokenizer_weight_decay)
+    per_epoch = math.ceil(len(w) / cfg.batch_size)
+    total = per_epoch * cfg.tokenizer_epochs
+    set_lr = _schedule(opt, total, warmup=min(100, total // 10 + 1))
+    step = 0
+    tok.train()
+    with _progress(total, "stage 1/2 tokenizer", cfg.progress) as bar:
+        for _ in range(cfg.tokenizer_epochs):
+            epoch_l1 = []
+            for idx in _batches(len(w), cfg.batch_size, rng):
+                b = _tensors(w, idx, cfg.device)
+                set_lr(step)
+                losses = tok.loss(b["actions"], b["feedback"])
+                opt.zero_grad(set_to_none=True)
+                losses["loss"].backward()
+                nn.utils.clip_grad_norm_(tok.parameters(), 1.0)
+                opt.step()
+                step += 1
+                epoch_l1.append(losses["l1"].item())
+                bar.update(1)
+            curves["tokenizer_l1"].append(float(np.mean(epoch_l1)))
+            bar.set_postfix(l1=f"{curves['tokenizer_l1'][-1]:.4f}")
+    return step
+
+
+@torch.no_grad()
+def _encode_all(model: RDPModel, w: Windows, cfg: TrainConfig) -> np.ndarray:
+    out = []
+    for i in range(0, len(w), 512):
+        a = torch.from_numpy(w.actions[i: i + 512]).to(cfg.device)
+        out.append(model.tokenizer.encode(a)[0].cpu().numpy())
+    return np.concatenate(out).astype(np.float32)
+
+
+def _train_diffusion(model: RDPModel, w: Windows, latents: np.ndarray, meta: PolicyMeta,
+                     cfg: TrainConfig, rng: np.random.Generator,
+                     curves: dict[str, list[float]]) -> dict[str, Any]:
+    z_all = (latents - meta.latent_mean) / meta.latent_std
+    params = [*model.diffusion.parameters(), *model.cameras.parameters()]
+    opt = torch.optim.AdamW(params, lr=cfg.diffusion_lr, weight_decay=cfg.diffusion_weight_decay)
+    per_epoch = math.ceil(len(w) / cfg.batch_size)
+    total = per_epoch * cfg.diffusion_epochs
+    set_lr = _schedule(opt, total, warmup=min(500, total // 10 + 1))
+    ema_diff = copy.deepcopy(model.diffusion.state_dict())
+    ema_cam = copy.deepcopy(model.cameras.state_dict())
+    step = 0
+    model.diffusion.train()
+    model.cameras.train()
+    with _progress(total, "stage 2/2 slow policy", cfg.progress) as bar:
+        for _ in range(cfg.diffusion_epochs):
+            epoch = []
+            for idx in _batches(len(w), cfg.batch_size, rng):
+                b = _tensors(w, idx, cfg.device)
+                z0 = torch.from_numpy(z_all[idx]).to(cfg.device)
+                set_lr(step)
+                cond = model.condition(b["proprio"], b["images"])
+                loss = model.diffusion.loss(z0, cond)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(params, 1.0)
+                opt.step()
+                step += 1
+                decay = min(cfg.ema_decay, (1 + step) / (10 + step))
+                _ema_update(ema_diff, model.diffusion.state_dict(), decay)
+                _ema_update(ema_cam, model.cameras.state_dict(), decay)
+                epoch.append(loss.item())
+                bar.update(1)
+            curves["diffusion_loss"].append(float(np.mean(epoch)))
+            bar.set_postfix(loss=f"{curves['diffusion_loss'][-1]:.4f}")
+    return {"diffusion": ema_diff, "cameras": ema_cam, "steps": step}
+
+
+@torch.no_grad()
+def _ema_update(avg: dict[str, Tensor], new: dict[str, Tensor], decay: float) -> None:
+    for k, v in new.items():
+        if v.dtype.is_floating_point:
+            avg[k].mul_(decay).add_(v.detach(), alpha=1 - decay)
+        else:
+            avg[k].copy_(v)
+
+
+@torch.no_grad()
+def _validate(model: RDPModel, meta: PolicyMeta, w: Windows, cfg: TrainConfig,
+              max_windows: int = 256) -> tuple[float, float]:
+    """Tokenizer L1 (normalised) and the whole policy's TCP position error (mm) on held-out
+    windows: slow sample from the observations, fast decode with the true feedback."""
+    idx = np.linspace(0, len(w) - 1, min(len(w), max_windows)).astype(int)
+    b = _tensors(w, idx, cfg.device)
+    tok = model.tokenizer
+    recon = tok.decode(tok.encode(b["actions"])[0], b["feedback"])
+    l1 = float((recon - b["actions"]).abs().mean())
+    gen = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
+    z = model.diffusion.sample(model.condition(b["proprio"], b["images"]), generator=gen)
+    z = z * torch.from_numpy(meta.latent_std).to(z) + torch.from_numpy(meta.latent_mean).to(z)
+    pred = meta.action_norm.inverse(tok.decode(z, b["feedback"]).cpu().numpy())
+    true = meta.action_norm.inverse(b["actions"].cpu().numpy())
+    pos = [slice(10 * i, 10 * i + 3) for i in range(len(meta.features.arms))]
+    err = np.concatenate([np.linalg.norm(pred[..., s] - true[..., s], axis=-1).ravel()
+                          for s in pos])
+    return l1, float(np.mean(err) * 1000.0)
+
+
+def _plot(curves: dict[str, list[float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    for ax, (key, title) in zip(axes, (("tokenizer_l1", "stage 1: tokenizer L1 (normalised)"),
+                                       ("diffusion_loss", "stage 2: diffusion loss (MSE)")),
+                                strict=True):
+        values = curves.get(key, [])
+        if values:
+            ax.plot(np.arange(1, len(values) + 1), values)
+            ax.set_yscale("log")
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,92 @@
+"""Training windows from a real export: frames, alignment, normalisation, bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from tactar.errors import InputError
+from tactar.geometry import quat_from_rotvec, quat_to_matrix, rotation_6d
+from tactar.policy import Normalizer, WindowSpec, to_absolute, to_relative
+from tactar.policy._data import choose_features, load_replay, raw_windows
+
+
+def _random_pose9(rng: np.random.Generator, n: int) -> np.ndarray:
+    R = np.stack([quat_to_matrix(quat_from_rotvec(rng.normal(size=3))) for _ in range(n)])
+    return np.concatenate([rng.normal(size=(n, 3)), rotation_6d(R)], axis=1).astype(np.float32)
+
+
+def test_relative_poses_round_trip_and_the_base_is_identity() -> None:
+    rng = np.random.default_rng(0)
+    poses, base = _random_pose9(rng, 50), _random_pose9(rng, 1)
+    rel = to_relative(poses, base)
+    np.testing.assert_allclose(to_absolute(rel, base), poses, atol=1e-5)
+    ident = to_relative(base, base)[0]
+    np.testing.assert_allclose(ident, [0, 0, 0, 1, 0, 0, 0, 1, 0], atol=1e-6)
+    # a point 1 cm along the base's own x axis is (0.01, 0, 0) relative to it
+    ahead = base.copy()
+    R = np.stack([base[0, 3:6], base[0, 6:9], np.cross(base[0, 3:6], base[0, 6:9])], axis=1)
+    ahead[0, :3] += 0.01 * R[:, 0]
+    np.testing.assert_allclose(to_relative(ahead, base)[0, :3], [0.01, 0, 0], atol=1e-6)
+
+
+def test_normalizer_maps_to_unit_range_and_back() -> None:
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(200, 4)).astype(np.float32) * [1, 10, 0.001, 0]
+    norm = Normalizer.fit(x)
+    y = norm(x)
+    assert y[:, :3].min() == pytest.approx(-1, abs=1e-5) and y[:, :3].max() == pytest.approx(1)
+    assert np.all(y[:, 3] == 0)  # a constant dimension is centred, not blown up
+    np.testing.assert_allclose(norm.inverse(y), x, atol=1e-5)
+    again = Normalizer.from_dict(norm.to_dict())
+    np.testing.assert_array_equal(again(x), y)
+
+
+def test_windows_of_a_real_export(wipe_zarr: Path) -> None:
+    replay = load_replay(wipe_zarr)
+    assert replay.episodes == 3 and set(replay.pcas) == {"main_gelsight_mini", "main_mctac_5x5"}
+    f = choose_features(set(replay.data), rate_hz=replay.rate_hz)
+    assert f.arms == ("main",) and f.action_dim == 10
+    assert f.feedback == ("main_gelsight_mini_marker_offset_emb",
+                          "main_mctac_5x5_marker_offset_emb")
+    spec = WindowSpec(obs_steps=2, obs_stride=2, horizon=16)
+    w = raw_windows(replay, f, spec)
+    n = int(replay.episode_ends[-1])
+    assert len(w) == n and w.actions.shape == (n, 16, 10) and w.feedback.shape == (n, 16, 30)
+    # the last observation is the base frame: its relative pose is the identity
+    np.testing.assert_allclose(w.proprio[:, -1, :9], np.tile([0, 0, 0, 1, 0, 0, 0, 1, 0], (n, 1)),
+                               atol=1e-5)
+    # window t of episode 2: actions are the commanded poses t..t+15 seen from the TCP at t
+    start = int(replay.episode_ends[0])
+    t = 40
+    cmd = replay.data["main_target_tcp_pose"][start + t:start + t + 16]
+    tcp = replay.data["main_robot_tcp_pose"][start + t]
+    np.testing.assert_allclose(to_absolute(w.actions[start + t, :, :9], tcp[None]), cmd,
+                               atol=1e-5)
+    width = replay.data["main_target_gripper_width"][start + t:start + t + 16, 0]
+    np.testing.assert_allclose(w.actions[start + t, :, 9], width)
+    # feedback rows are the tactile embedding at the action steps
+    emb = replay.data["main_gelsight_mini_marker_offset_emb"][start + t:start + t + 16]
+    np.testing.assert_allclose(w.feedback[start + t, :, :15], emb)
+    # at an episode's end the chunk repeats the last row instead of running into the next
+    last = int(replay.episode_ends[1]) - 1
+    np.testing.assert_allclose(w.feedback[last], np.repeat(w.feedback[last, :1], 16, axis=0))
+
+
+def test_force_feedback_and_missing_keys(wipe_zarr: Path, tmp_path: Path) -> None:
+    replay = load_replay(wipe_zarr)
+    f = choose_features(set(replay.data), rate_hz=24.0, feedback="force")
+    assert f.feedback == ("main_robot_tcp_wrench",)
+    with pytest.raises(InputError, match="unknown feedback"):
+        choose_features(set(replay.data), rate_hz=24.0, feedback="smell")
+    keys = set(replay.data) - {"main_target_tcp_pose"}
+    with pytest.raises(InputError, match="main_target_tcp_pose"):
+        choose_features(keys, rate_hz=24.0)
+    with pytest.raises(InputError, match="no such dataset"):
+        load_replay(tmp_path / "nope.zarr")
+    zarr.open_group(str(tmp_path / "empty.zarr"), mode="w", zarr_format=2)
+    with pytest.raises(InputError, match="not a tactar zarr export"):
+        load_replay(tmp_path / "empty.zarr")

@@ -1,0 +1,175 @@
+"""Training on a real export, the checkpoint file, and the policy driving the real simulator."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tactar.errors import InputError
+from tactar.policy import (
+    CHECKPOINT_FORMAT,
+    Observation,
+    PolicyRunner,
+    RDPPolicy,
+    RunnerConfig,
+    TrainResult,
+    load_checkpoint,
+)
+from tactar.policy._data import load_replay
+from tests.conftest import tactar_command
+
+
+def _row_observation(replay, policy: RDPPolicy, row: int) -> Observation:
+    keys = {*policy.features.proprio, *policy.features.feedback}
+    return Observation({k: replay.data[k][row] for k in keys})
+
+
+def test_both_stages_learn_and_write_their_files(trained: TrainResult) -> None:
+    c = trained.curves
+    assert len(c["tokenizer_l1"]) == 25 and len(c["diffusion_loss"]) == 25
+    assert c["tokenizer_l1"][-1] < 0.5 * c["tokenizer_l1"][0]
+    assert c["diffusion_loss"][-1] < 0.7 * c["diffusion_loss"][0]
+    run = trained.checkpoint.parent
+    summary = json.loads((run / "training.json").read_text())
+    assert summary["episodes"] == 3 and summary["val_windows"] > 0
+    assert summary["val_position_error_mm"] == pytest.approx(trained.val_position_error_mm)
+    assert (run / "training.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a plain tensors-and-strings file: it loads without unpickling code
+    blob = torch.load(trained.checkpoint, weights_only=True)
+    assert blob["format"] == CHECKPOINT_FORMAT and isinstance(blob["meta"], str)
+
+
+def test_checkpoint_round_trip_and_foreign_files(trained: TrainResult, tmp_path: Path) -> None:
+    model, meta = load_checkpoint(trained.checkpoint.parent)  # the run folder works too
+    again, meta2 = load_checkpoint(trained.checkpoint)
+    assert meta.features == meta2.features and meta.training["task"] == "wipe"
+    for (k, a), (_, b) in zip(model.state_dict().items(), again.state_dict().items(), strict=True):
+        assert torch.equal(a, b), k
+    assert set(meta.pcas) == {"main_gelsight_mini", "main_mctac_5x5"}
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
+    with pytest.raises(InputError, match="expected 'tactar-rdp/1'"):
+        load_checkpoint(tmp_path / "other.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(InputError, match="not a tactar policy checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+    with pytest.raises(InputError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_fast_policy_reacts_to_the_newest_tactile_reading(trained: TrainResult,
+                                                          wipe_zarr: Path) -> None:
+    replay = load_replay(wipe_zarr)
+    a, b = RDPPolicy.load(trained.checkpoint, seed=3), RDPPolicy.load(trained.checkpoint, seed=3)
+    row = int(np.argmax(np.abs(replay.data["main_gelsight_mini_marker_offset_emb"]).sum(1)))
+    for p in (a, b):
+        p.observe(_row_observation(replay, p, row))
+        p.plan()
+    assert a.steps_left == a.horizon
+    same = _row_observation(replay, a, row)
+    pose_a, width_a = a.act(same)["main"]
+    pose_b, width_b = b.act(same)["main"]
+    np.testing.assert_array_equal(pose_a, pose_b)  # same seed, same plan, same feedback
+    assert width_a == width_b
+    # the next step: one policy feels the contact vanish, the other keeps feeling it
+    released = Observation(dict(same.values))
+    for k in a.features.feedback:
+        released.values[k] = np.zeros_like(same.values[k])
+    pose_a2, _ = a.act(same)["main"]
+    pose_b2, _ = b.act(released)["main"]
+    assert np.abs(pose_a2 - pose_b2).max() > 1e-5
+    assert a.steps_left == a.horizon - 2
+
+
+def test_runner_drives_the_simulated_arm_through_the_robot_interface(
+        trained: TrainResult) -> None:
+    from tactar.policy._sim_eval import _SimReadings
+    from tactar.record._sim import sensor_key
+    from tactar.sim import open_episode
+
+    policy = RDPPolicy.load(trained.checkpoint)
+    with open_episode("wipe", seed=77, tactile_images=False, cameras=False) as ep:
+        sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
+        runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, {}),
+                              RunnerConfig(execute_steps=8))
+        start = ep.robot.get_state("main").T_world_tcp.position.copy()
+        period = round(1e9 / 24)
+        next_ns = ep.robot.time_ns
+        for _ in range(round(2.0 / ep.robot.control_dt_s)):
+            if ep.robot.time_ns >= next_ns:
+                next_ns += period
+                runner.step()
+            ep.robot.step()
+        state = ep.robot.get_state("main")
+    assert runner.stats.steps == 48 and runner.stats.plans == 6  # a new chunk every 8 steps
+    assert runner.stats.rejected_targets == 0
+    assert state.T_world_target is not None and not state.holding
+    # the demonstrations move the sponge down to the surface: so does the policy
+    assert np.linalg.norm(state.T_world_tcp.position - start) > 0.005
+
+
+def test_a_broken_policy_holds_the_arm(trained: TrainResult) -> None:
+    from tactar.policy._sim_eval import _SimReadings
+    from tactar.record._sim import sensor_key
+    from tactar.sim import open_episode
+
+    policy = RDPPolicy.load(trained.checkpoint)
+    with torch.no_grad():
+        policy.model.tokenizer.head.bias.fill_(float("nan"))
+    with open_episode("wipe", seed=5, tactile_images=False, cameras=False) as ep:
+        sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
+        runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, {}))
+        before = ep.robot.get_state("main").T_world_tcp.position.copy()
+        with pytest.raises(FloatingPointError):
+            runner.step()
+        ep.robot.step(0.2)
+        state = ep.robot.get_state("main")
+    assert state.holding and state.T_world_target is None
+    assert np.linalg.norm(state.T_world_tcp.position - before) < 1e-3
+
+
+def test_a_policy_for_one_arm_refuses_a_bimanual_robot(trained: TrainResult) -> None:
+    from tactar.sim import open_episode
+
+    policy = RDPPolicy.load(trained.checkpoint)
+    with open_episode("lift", tactile=False, cameras=False) as ep, \
+            pytest.raises(InputError, match="arm"):
+        PolicyRunner(policy, ep.robot, _NoReadings())
+
+
+class _NoReadings:
+    def marker_flow(self, sensor: str) -> None:
+        return None
+
+    def camera_rgb(self, camera: str) -> None:
+        return None
+
+
+def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    out = subprocess.run(
+        [*tactar_command(), "train", str(wipe_zarr), "--out", str(run), "--tokenizer-epochs", "2",
+         "--diffusion-epochs", "2", "--horizon", "16", "--json"],
+        capture_output=True, text=True, timeout=300, check=False,
+    )
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert summary["tokenizer_steps"] > 0 and Path(summary["checkpoint"]).is_file()
+    assert "stage 2/2" in out.stderr  # progress bars with rate and ETA go to stderr
+    ev = subprocess.run(
+        [*tactar_command(), "eval", str(run), "--episodes", "1", "--seconds", "1.5", "--json"],
+        capture_output=True, text=True, timeout=300, check=False,
+    )
+    assert ev.returncode == 0, ev.stderr
+    result = json.loads(ev.stdout.strip().splitlines()[-1])
+    assert result["task"] == "wipe" and len(result["episodes"]) == 1
+    episode = result["episodes"][0]
+    assert 0.0 <= episode["score"] <= 1.0 and episode["steps"] == 36
+    assert "mean score" in ev.stdout
+    bad = subprocess.run([*tactar_command(), "eval", str(tmp_path / "nothing")],
+                         capture_output=True, text=True, timeout=120, check=False)
+    assert bad.returncode == 2 and "no such checkpoint" in bad.stderr
