@@ -97,4 +97,35 @@ def register(app: typer.Typer) -> None:
 
         _emit(run_record_benchmark(duration_s=duration_s, export_seconds=export_seconds), as_json)
 
+    @bench.command("policy")
+    def policy(
+        device: Annotated[str, typer.Option(help="torch device")] = "cpu",
+        as_json: JsonOpt = False,
+    ) -> None:
+        """RDP: slow and fast policy inference time, training steps per second."""
+        from tactar.bench._util import Figure
+        from tactar.policy.bench import run_policy_benchmark
+
+        r = run_policy_benchmark(device=device)
+        typer.echo(
+            f"policy benchmark: default-size networks, 1 arm, 2 tactile sensors; {device}, "
+            f"{r['torch_threads']} torch threads on {r['cpu_count']} cores"
+        )
+        for name in ("tactile", "tactile+camera"):
+            f = r[name]
+            for fig in (
+                Figure(f"{name}: slow policy (plan a chunk), p50", f["plan_ms"]["p50"], 100.0,
+                       "ms"),
+                Figure(f"{name}: fast policy (one action), p50", f["act_ms"]["p50"], 1.0, "ms"),
+                Figure(f"{name}: fast policy (one action), p99", f["act_ms"]["p99"], 1.0, "ms"),
+            ):
+                typer.echo("  " + fig.line())
+            speed = f["train_steps_per_s"]
+            typer.echo(
+                f"  {name}: {f['parameters']:,} parameters; training at batch 64: tokenizer "
+                f"{speed['tokenizer']:.0f} steps/s, slow policy {speed['diffusion']:.1f} steps/s"
+            )
+        typer.echo("  reference: the paper on an RTX 4090: slow policy 100 ms, fast policy < 1 ms")
+        _emit(r, as_json)
+
     app.add_typer(bench, name="bench")

@@ -16,6 +16,18 @@ def _default_run_dir() -> Path:
     return Path("runs") / f"rdp-{datetime.now(UTC).strftime('%Y%m%d-%H%M%S')}"
 
 
+def _dims(text: str) -> tuple[int, ...]:
+    from tactar.errors import ConfigError
+
+    try:
+        dims = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError(f"--unet-dims must look like 64,128, got {text!r}") from None
+    if not dims or min(dims) < 8:
+        raise ConfigError(f"--unet-dims must be widths of at least 8, got {text!r}")
+    return dims
+
+
 def register(app: typer.Typer) -> None:
     @app.command("train")
     def train(
@@ -31,6 +43,8 @@ def register(app: typer.Typer) -> None:
         batch_size: Annotated[int, typer.Option(help="windows per batch")] = 64,
         horizon: Annotated[int, typer.Option(help="action chunk, steps")] = 32,
         latent_dim: Annotated[int, typer.Option(help="latent action dimension")] = 8,
+        unet_dims: Annotated[str, typer.Option(
+            help="slow policy U-Net widths, e.g. 512,1024,2048 on a GPU")] = "64,128",
         val_episodes: Annotated[int, typer.Option(help="episodes held out")] = 1,
         seed: Annotated[int, typer.Option(help="seed")] = 0,
         device: Annotated[str, typer.Option(help="torch device")] = "cpu",
@@ -45,7 +59,8 @@ def register(app: typer.Typer) -> None:
         cfg = TrainConfig(
             dataset=dataset, out_dir=out or _default_run_dir(), feedback=feedback,
             cameras=cameras, window=WindowSpec(horizon=horizon),
-            model=ModelConfig(latent_dim=latent_dim), tokenizer_epochs=tokenizer_epochs,
+            model=ModelConfig(latent_dim=latent_dim, down_dims=_dims(unet_dims)),
+            tokenizer_epochs=tokenizer_epochs,
             diffusion_epochs=diffusion_epochs, batch_size=batch_size, val_episodes=val_episodes,
             seed=seed, device=device,
         )

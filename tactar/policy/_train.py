@@ -82,6 +82,13 @@ class TrainConfig:
                 f"horizon {self.window.horizon} is not a multiple of the tokenizer's "
                 f"downsample {self.model.downsample}"
             )
+        halvings = 2 ** (len(self.model.down_dims) - 1)
+        if (self.window.horizon // self.model.downsample) % halvings:
+            raise ConfigError(
+                f"the latent chunk ({self.window.horizon // self.model.downsample} steps) must "
+                f"halve {len(self.model.down_dims) - 1} times in the U-Net: use a longer "
+                "horizon or fewer --unet-dims"
+            )
 
 
 @dataclass

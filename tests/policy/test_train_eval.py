@@ -173,3 +173,26 @@ def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
     bad = subprocess.run([*tactar_command(), "eval", str(tmp_path / "nothing")],
                          capture_output=True, text=True, timeout=120, check=False)
     assert bad.returncode == 2 and "no such checkpoint" in bad.stderr
+
+
+def test_policy_benchmark_reports_its_figures() -> None:
+    from tactar.policy.bench import run_policy_benchmark
+
+    r = run_policy_benchmark(plans=2, acts=8, train_steps=1)
+    for name in ("tactile", "tactile+camera"):
+        f = r[name]
+        assert f["plan_ms"]["p50"] > 0 and f["act_ms"]["p50"] > 0
+        assert f["train_steps_per_s"]["tokenizer"] > 0 and f["train_steps_per_s"]["diffusion"] > 0
+    # the camera's encoder is part of the slow policy only
+    assert r["tactile+camera"]["parameters"] > r["tactile"]["parameters"]
+
+
+def test_impossible_network_shapes_are_config_errors(wipe_zarr: Path, tmp_path: Path) -> None:
+    from tactar.errors import ConfigError
+    from tactar.policy import ModelConfig, TrainConfig, WindowSpec
+
+    with pytest.raises(ConfigError, match="multiple of the tokenizer's downsample"):
+        TrainConfig(dataset=wipe_zarr, out_dir=tmp_path, window=WindowSpec(horizon=30))
+    with pytest.raises(ConfigError, match="halve 3 times"):
+        TrainConfig(dataset=wipe_zarr, out_dir=tmp_path, window=WindowSpec(horizon=16),
+                    model=ModelConfig(down_dims=(8, 16, 32, 64)))
