@@ -93,6 +93,8 @@ def register(app: typer.Typer) -> None:
             help="actions of each chunk executed before re-planning [default: 3/4 of it]")] = None,
         latency_steps: Annotated[int, typer.Option(
             help="latency matching: first actions of a chunk skipped")] = 0,
+        max_force: Annotated[float | None, typer.Option(
+            help="safety stop above this TCP contact force, N (0: none)")] = 60.0,
         device: Annotated[str, typer.Option(help="torch device")] = "cpu",
         as_json: JsonOpt = False,
     ) -> None:
@@ -102,13 +104,15 @@ def register(app: typer.Typer) -> None:
         r = evaluate_in_sim(EvalConfig(
             checkpoint=checkpoint, task=task, episodes=episodes, seed=seed, variation=variation,
             seconds=seconds, device=device,
-            runner=RunnerConfig(execute_steps=execute_steps, latency_steps=latency_steps),
+            runner=RunnerConfig(execute_steps=execute_steps, latency_steps=latency_steps,
+                                max_contact_force_n=max_force or None),
         ))
         for e in r.episodes:
             typer.echo(
                 f"  seed {e.seed}: score {e.score:.3f}, max force {e.max_contact_force_n:.1f} N, "
                 f"TCP travel {e.tcp_travel_m:.3f} m, {e.plans} plans, "
                 f"{e.rejected_targets} targets rejected"
+                + (f", stopped ({e.stopped})" if e.stopped else "")
             )
         typer.echo(
             f"{r.task} ({r.variation}): mean score {r.mean_score:.3f} over {len(r.episodes)} "

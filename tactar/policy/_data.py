@@ -12,7 +12,7 @@ same motion learnt at one place of the table applies at another.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -252,12 +252,25 @@ class Windows:
 
 @dataclass(frozen=True)
 class WindowSpec:
-    """How windows are cut: ``obs_steps`` observations ``obs_stride`` apart, ``horizon`` actions."""
+    """How windows are cut: ``obs_steps`` observations ``obs_stride`` apart, ``horizon`` actions.
+
+    Attributes:
+        relative: actions relative to the TCP at the last observation (else world poses).
+        relative_obs: observed TCP poses relative to the last one too (the paper's "relative
+            proprioception"); it hides where the arm is, so it suits policies that see the
+            scene in camera images. None: relative when the policy has cameras, else absolute.
+    """
 
     obs_steps: int = 2
     obs_stride: int = 2
     horizon: int = 32
     relative: bool = True
+    relative_obs: bool | None = None
+
+    def resolved(self, has_cameras: bool) -> WindowSpec:
+        if self.relative_obs is not None:
+            return self
+        return replace(self, relative_obs=has_cameras)
 
 
 def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> Windows:
@@ -273,7 +286,9 @@ def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> 
                           0, n - 1)
         act_idx = np.clip(t[:, None] + np.arange(spec.horizon), 0, n - 1)
         ep = {k: v[sl] for k, v in replay.data.items()}
-        props.append(episode_proprio(ep, features, obs_idx, relative=spec.relative))
+        props.append(episode_proprio(ep, features, obs_idx,
+                                     relative=bool(spec.resolved(bool(features.cameras))
+                                                   .relative_obs)))
         acts.append(episode_actions(ep, features, act_idx, t, relative=spec.relative))
         fbs.append(np.concatenate([ep[k][act_idx].reshape(n, spec.horizon, -1)
                                    for k in features.feedback], axis=-1).astype(np.float32))

@@ -262,7 +262,7 @@ class RDPPolicy:
         parts = []
         for key in self.features.proprio:
             x = ep[key]
-            if self.meta.window.relative and key.endswith("_robot_tcp_pose"):
+            if self.meta.window.relative_obs and key.endswith("_robot_tcp_pose"):
                 x = to_relative(x, x[:, -1:, :])
             parts.append(x)
         proprio = self.meta.proprio_norm(np.concatenate(parts, axis=-1))

@@ -41,11 +41,14 @@ class RunnerConfig:
         latency_steps: latency matching: the first actions of a new chunk that are already
             past when it arrives (inference + transport time x rate) are skipped.
         gripper_max_force_n: force limit of gripper closing.
+        max_contact_force_n: safety stop: when the measured TCP force of any arm exceeds
+            this, every arm holds and the runner stops acting (None: no limit).
     """
 
     execute_steps: int | None = None
     latency_steps: int = 0
     gripper_max_force_n: float = 25.0
+    max_contact_force_n: float | None = 60.0
 
 
 @dataclass
@@ -76,6 +79,8 @@ class PolicyRunner:
                 f"(it has {', '.join(robot.arm_names)})"
             )
         self.stats = RunnerStats()
+        self.stopped: str | None = None
+        """Why the runner stopped acting (the arms hold), or None while it acts."""
         self._executed = 0
 
     def observation(self) -> Observation:
@@ -109,8 +114,21 @@ class PolicyRunner:
         return Observation(values, images)
 
     def step(self) -> None:
-        """One policy step: observe, plan when due, send this step's action."""
+        """One policy step: observe, plan when due, send this step's action.
+
+        After a safety stop it does nothing: the arms keep holding.
+        """
         cfg = self.config
+        if self.stopped is not None:
+            return
+        if cfg.max_contact_force_n is not None:
+            for arm in self.policy.features.arms:
+                force = float(np.linalg.norm(self.robot.get_state(arm).wrench_tcp[:3]))
+                if force > cfg.max_contact_force_n:
+                    self.hold()
+                    self.stopped = (f"{arm}: contact force {force:.1f} N > "
+                                    f"{cfg.max_contact_force_n:g} N")
+                    return
         obs = self.observation()
         self.policy.observe(obs)
         if self.policy.steps_left == 0 or self._executed >= self.execute_steps:
@@ -125,6 +143,7 @@ class PolicyRunner:
             targets = self.policy.act(obs)
         except FloatingPointError:
             self.hold()
+            self.stopped = "non-finite action"
             raise
         self.stats.act_ms.append((time.perf_counter() - t0) * 1e3)
         for arm, (pose9, width) in targets.items():

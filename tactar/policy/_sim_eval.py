@@ -64,6 +64,7 @@ class EpisodeScore:
     steps: int
     plans: int
     rejected_targets: int
+    stopped: str | None = None
 
 
 @dataclass
@@ -168,4 +169,5 @@ def _run_episode(ep: Any, runner: PolicyRunner, config: EvalConfig, seed: int) -
     s = runner.stats
     return EpisodeScore(seed=seed, score=float(task.score()),
                         max_contact_force_n=round(max_force, 3), tcp_travel_m=round(travel, 4),
-                        steps=s.steps, plans=s.plans, rejected_targets=s.rejected_targets)
+                        steps=s.steps, plans=s.plans, rejected_targets=s.rejected_targets,
+                        stopped=runner.stopped)

@@ -167,13 +167,14 @@ def train_rdp(config: TrainConfig) -> TrainResult:
             f"{config.dataset}: no meta/pca for {', '.join(missing_pca)}; re-export it with "
             "this tactar version so the policy can embed live marker flow the same way"
         )
-    windows = raw_windows(replay, features, config.window)
+    window = config.window.resolved(bool(features.cameras))
+    windows = raw_windows(replay, features, window)
     n_val_eps = min(config.val_episodes, replay.episodes - 1)
     val_eps = rng.choice(replay.episodes, size=n_val_eps, replace=False) if n_val_eps > 0 else []
     is_val = np.isin(windows.episode, val_eps)
     train_w, val_w = _subset(windows, ~is_val), _subset(windows, is_val)
     meta = PolicyMeta(
-        features=features, window=config.window, model=config.model,
+        features=features, window=window, model=config.model,
         proprio_norm=Normalizer.fit(train_w.proprio), action_norm=Normalizer.fit(train_w.actions),
         feedback_norm=Normalizer.fit(train_w.feedback),
         latent_mean=np.zeros(config.model.latent_dim, np.float32),

@@ -52,7 +52,7 @@ def test_windows_of_a_real_export(wipe_zarr: Path) -> None:
     assert f.arms == ("main",) and f.action_dim == 10
     assert f.feedback == ("main_gelsight_mini_marker_offset_emb",
                           "main_mctac_5x5_marker_offset_emb")
-    spec = WindowSpec(obs_steps=2, obs_stride=2, horizon=16)
+    spec = WindowSpec(obs_steps=2, obs_stride=2, horizon=16, relative_obs=True)
     w = raw_windows(replay, f, spec)
     n = int(replay.episode_ends[-1])
     assert len(w) == n and w.actions.shape == (n, 16, 10) and w.feedback.shape == (n, 16, 30)
@@ -71,6 +71,11 @@ def test_windows_of_a_real_export(wipe_zarr: Path) -> None:
     # feedback rows are the tactile embedding at the action steps
     emb = replay.data["main_gelsight_mini_marker_offset_emb"][start + t:start + t + 16]
     np.testing.assert_allclose(w.feedback[start + t, :, :15], emb)
+    # without cameras the observed poses stay in the world frame by default (where the arm is)
+    absolute = raw_windows(replay, f, WindowSpec(obs_steps=2, obs_stride=2, horizon=16))
+    np.testing.assert_allclose(absolute.proprio[start + t, :, :9],
+                               replay.data["main_robot_tcp_pose"][[start + t - 2, start + t]])
+    np.testing.assert_array_equal(absolute.actions, w.actions)
     # at an episode's end the chunk repeats the last row instead of running into the next
     last = int(replay.episode_ends[1]) - 1
     np.testing.assert_allclose(w.feedback[last], np.repeat(w.feedback[last, :1], 16, axis=0))

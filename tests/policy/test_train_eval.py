@@ -132,6 +132,37 @@ def test_a_broken_policy_holds_the_arm(trained: TrainResult) -> None:
     assert np.linalg.norm(state.T_world_tcp.position - before) < 1e-3
 
 
+def test_contact_force_over_the_limit_stops_the_policy(trained: TrainResult) -> None:
+    from tactar.geometry import Transform
+    from tactar.policy._sim_eval import _SimReadings
+    from tactar.record._sim import sensor_key
+    from tactar.sim import open_episode
+
+    policy = RDPPolicy.load(trained.checkpoint)
+    with open_episode("wipe", seed=5, tactile_images=False, cameras=False) as ep:
+        robot = ep.robot
+        sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
+        runner = PolicyRunner(policy, robot, _SimReadings(sensors, {}),
+                              RunnerConfig(max_contact_force_n=10.0))
+        runner.step()  # free space: it acts
+        assert runner.stopped is None and runner.stats.steps == 1
+        # press the fingers into the table, as a bad chunk would
+        start = robot.get_state("main").T_world_tcp
+        p = start.position.copy()
+        for _ in range(40):
+            p[2] -= 0.003
+            robot.set_tcp_target("main", Transform(p.copy(), start.quat_wxyz))
+            robot.step(0.05)
+            if np.linalg.norm(robot.get_state("main").wrench_tcp[:3]) > 10.0:
+                break
+        runner.step()
+        assert runner.stopped is not None and "contact force" in runner.stopped
+        state = robot.get_state("main")
+        assert state.holding and state.T_world_target is None
+        runner.step()  # stopped: nothing more is sent
+        assert runner.stats.steps == 1 and robot.get_state("main").T_world_target is None
+
+
 def test_a_policy_for_one_arm_refuses_a_bimanual_robot(trained: TrainResult) -> None:
     from tactar.sim import open_episode
 
@@ -161,7 +192,8 @@ def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
     assert summary["tokenizer_steps"] > 0 and Path(summary["checkpoint"]).is_file()
     assert "stage 2/2" in out.stderr  # progress bars with rate and ETA go to stderr
     ev = subprocess.run(
-        [*tactar_command(), "eval", str(run), "--episodes", "1", "--seconds", "1.5", "--json"],
+        [*tactar_command(), "eval", str(run), "--episodes", "1", "--seconds", "1.5",
+         "--max-force", "0", "--json"],  # no safety stop: a 2-epoch policy may press hard
         capture_output=True, text=True, timeout=300, check=False,
     )
     assert ev.returncode == 0, ev.stderr
@@ -169,6 +201,7 @@ def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
     assert result["task"] == "wipe" and len(result["episodes"]) == 1
     episode = result["episodes"][0]
     assert 0.0 <= episode["score"] <= 1.0 and episode["steps"] == 36
+    assert episode["stopped"] is None
     assert "mean score" in ev.stdout
     bad = subprocess.run([*tactar_command(), "eval", str(tmp_path / "nothing")],
                          capture_output=True, text=True, timeout=120, check=False)
