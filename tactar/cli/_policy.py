@@ -95,6 +95,8 @@ def register(app: typer.Typer) -> None:
             help="latency matching: first actions of a chunk skipped")] = 0,
         max_force: Annotated[float | None, typer.Option(
             help="safety stop above this TCP contact force, N (0: none)")] = 60.0,
+        record: Annotated[Path | None, typer.Option(
+            "--record", help="also record each rollout (MCAP) into this folder")] = None,
         device: Annotated[str, typer.Option(help="torch device")] = "cpu",
         as_json: JsonOpt = False,
     ) -> None:
@@ -103,7 +105,7 @@ def register(app: typer.Typer) -> None:
 
         r = evaluate_in_sim(EvalConfig(
             checkpoint=checkpoint, task=task, episodes=episodes, seed=seed, variation=variation,
-            seconds=seconds, device=device,
+            seconds=seconds, device=device, record_dir=record,
             runner=RunnerConfig(execute_steps=execute_steps, latency_steps=latency_steps,
                                 max_contact_force_n=max_force or None),
         ))
@@ -113,6 +115,7 @@ def register(app: typer.Typer) -> None:
                 f"TCP travel {e.tcp_travel_m:.3f} m, {e.plans} plans, "
                 f"{e.rejected_targets} targets rejected"
                 + (f", stopped ({e.stopped})" if e.stopped else "")
+                + (f" -> {e.recording}" if e.recording else "")
             )
         typer.echo(
             f"{r.task} ({r.variation}): mean score {r.mean_score:.3f} over {len(r.episodes)} "

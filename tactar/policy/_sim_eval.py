@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from tactar.errors import ConfigError, InputError
 from tactar.policy._policy import RDPPolicy
-from tactar.policy._runner import PolicyRunner, RunnerConfig
+from tactar.policy._runner import PolicyRunner, RunnerConfig, RunnerStats
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,8 @@ class EvalConfig:
         runner: chunk execution (execute_steps, latency_steps).
         device: torch device.
         progress: show a progress bar.
+        record_dir: also record each rollout as an MCAP episode here (commands with
+            ``source: policy``; viewable with ``tactar preview``, exportable like demos).
     """
 
     checkpoint: Path
@@ -47,6 +49,7 @@ class EvalConfig:
     runner: RunnerConfig = field(default_factory=RunnerConfig)
     device: str = "cpu"
     progress: bool = True
+    record_dir: Path | None = None
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -65,6 +68,7 @@ class EpisodeScore:
     plans: int
     rejected_targets: int
     stopped: str | None = None
+    recording: str | None = None
 
 
 @dataclass
@@ -111,7 +115,7 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
     from tqdm import tqdm
 
     import tactar.sim  # noqa: F401  - sets MUJOCO_GL before mujoco loads
-    from tactar.record._sim import sensor_key
+    from tactar.record._sim import stream_names
     from tactar.sim import open_episode
 
     policy = RDPPolicy.load(config.checkpoint, device=config.device)
@@ -129,45 +133,77 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
                           tactile=bool(f.sensors), tactile_images=False,
                           cameras=bool(f.cameras), camera_size=(320, 240),
                           camera_fps=30.0) as ep:
-            sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
-            cameras = {c.name.replace("/", "_"): c for c in ep.cameras}
+            sensors, cameras = stream_names(ep)
             absent = [s for s in f.sensors if s not in sensors]
             absent += [c for c in f.cameras if c[: -len("_img")] not in cameras]
             if absent:
                 raise InputError(f"the {task} scene has no {', '.join(absent)} "
                                  "that the policy was trained with")
             policy.reset()
-            runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, cameras),
-                                  config.runner)
-            scores.append(_run_episode(ep, runner, config, seed))
-            plan_ms += runner.stats.plan_ms
-            act_ms += runner.stats.act_ms
+            score, stats = _run_episode(ep, policy, _SimReadings(sensors, cameras), config, seed)
+            scores.append(score)
+            plan_ms += stats.plan_ms
+            act_ms += stats.act_ms
     return EvalResult(task=task, variation=config.variation, episodes=scores,
                       plan_ms_p50=float(np.median(plan_ms)) if plan_ms else float("nan"),
                       act_ms_p50=float(np.median(act_ms)) if act_ms else float("nan"))
 
 
-def _run_episode(ep: Any, runner: PolicyRunner, config: EvalConfig, seed: int) -> EpisodeScore:
-    robot, task = ep.robot, ep.task
-    seconds = config.seconds if config.seconds is not None else task.default_seconds
-    n_ticks = max(1, round(seconds / robot.control_dt_s))
-    period_ns = round(1e9 / runner.policy.features.rate_hz)
-    next_ns = robot.time_ns
-    max_force, travel = 0.0, 0.0
-    last = {a: robot.get_state(a).T_world_tcp.position.copy() for a in robot.arm_names}
-    for _ in range(n_ticks):
-        if robot.time_ns >= next_ns:
-            next_ns += period_ns
-            runner.step()
-        robot.step()
+class _PolicyDriver:
+    """Steps the runner at the policy rate and keeps the episode's force and travel."""
+
+    def __init__(self, ep: Any, runner: PolicyRunner) -> None:
+        self.ep, self.runner = ep, runner
+        self.period_ns = round(1e9 / runner.policy.features.rate_hz)
+        self.next_ns = ep.robot.time_ns
+        self.max_force = self.travel = 0.0
+        self.last = {a: ep.robot.get_state(a).T_world_tcp.position.copy()
+                     for a in ep.robot.arm_names}
+
+    def __call__(self, tick: int) -> None:
+        robot = self.ep.robot
+        if robot.time_ns >= self.next_ns:
+            self.next_ns += self.period_ns
+            self.runner.step()
         for arm in robot.arm_names:
             w = robot.arm_handles(arm).wrench
-            max_force = max(max_force, math.sqrt(float(w[:3] @ w[:3])))
+            self.max_force = max(self.max_force, math.sqrt(float(w[:3] @ w[:3])))
             p = robot.get_state(arm).T_world_tcp.position
-            travel += float(np.linalg.norm(p - last[arm]))
-            last[arm] = p.copy()
+            self.travel += float(np.linalg.norm(p - self.last[arm]))
+            self.last[arm] = p.copy()
+
+
+def _run_episode(ep: Any, policy: RDPPolicy, readings: _SimReadings, config: EvalConfig,
+                 seed: int) -> tuple[EpisodeScore, RunnerStats]:
+    from tactar.record._hooks import RecordingRobot
+    from tactar.record._sim import record_loop, sim_recorder
+
+    task = ep.task
+    seconds = config.seconds if config.seconds is not None else task.default_seconds
+    recording = None
+    if config.record_dir is None:
+        runner = PolicyRunner(policy, ep.robot, readings, config.runner)
+        drive = _PolicyDriver(ep, runner)
+        for tick in range(max(1, round(seconds / ep.robot.control_dt_s))):
+            drive(tick)
+            ep.robot.step()
+    else:
+        with sim_recorder(ep, Path(config.record_dir), task.name) as rec:
+            rec.start_episode(metadata={
+                "source": "sim", "policy": str(config.checkpoint), "variation": config.variation,
+                "seed": seed, "robot": {"arms": list(ep.robot.arm_names)},
+            })
+            runner = PolicyRunner(policy, RecordingRobot(ep.robot, rec, source="policy"),
+                                  readings, config.runner)
+            drive = _PolicyDriver(ep, runner)
+            record_loop(ep, rec, seconds=seconds, drive=drive, variation=config.variation)
+            score = float(task.score())
+            info = rec.stop_episode("success" if score >= 1.0 else "failure", score=score,
+                                    notes=f"policy rollout, stopped: {runner.stopped}")
+            recording = str(info.path) if info is not None else None
     s = runner.stats
     return EpisodeScore(seed=seed, score=float(task.score()),
-                        max_contact_force_n=round(max_force, 3), tcp_travel_m=round(travel, 4),
-                        steps=s.steps, plans=s.plans, rejected_targets=s.rejected_targets,
-                        stopped=runner.stopped)
+                        max_contact_force_n=round(drive.max_force, 3),
+                        tcp_travel_m=round(drive.travel, 4), steps=s.steps, plans=s.plans,
+                        rejected_targets=s.rejected_targets, stopped=runner.stopped,
+                        recording=recording), s

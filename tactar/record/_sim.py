@@ -91,16 +91,7 @@ def record_sim_episodes(
             camera_fps=config.camera_fps,
         ) as ep:
             task, robot = ep.task, ep.robot
-            sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
-            cameras = {c.name.replace("/", "_"): c for c in ep.cameras}
-            rec_cfg = RecorderConfig(
-                out_dir=config.out_dir,
-                task=config.task,
-                overflow="wait",
-                sensors={n: SensorInfo(s.profile.name, s.arm) for n, s in sensors.items()},
-                cameras=tuple(cameras),
-            )
-            with Recorder(rec_cfg, clock=_clock_of(robot), clock_name="sim") as rec:
+            with sim_recorder(ep, config.out_dir, config.task) as rec:
                 rec.start_episode(
                     metadata={
                         "source": "sim",
@@ -111,7 +102,11 @@ def record_sim_episodes(
                     }
                 )
                 seconds = config.seconds if config.seconds is not None else task.default_seconds
-                _loop(task, robot, rec, sensors, cameras, config, seconds, EXPERT_HZ)
+                expert = (task.expert(RecordingRobot(robot, rec, source="expert"))
+                          if config.scripted else None)
+                drive = _ExpertDriver(expert, max(1, round(1.0 / (EXPERT_HZ * robot.control_dt_s))))
+                record_loop(ep, rec, seconds=seconds, drive=drive, state_hz=config.state_hz,
+                            variation=config.variation)
                 score = float(task.score())
                 label = "success" if score >= config.success_score else "failure"
                 info = rec.stop_episode(
@@ -124,20 +119,48 @@ def record_sim_episodes(
     return infos
 
 
-def _loop(
-    task: Any,
-    robot: Any,
-    rec: Recorder,
-    sensors: dict[str, Any],
-    cameras: dict[str, Any],
-    config: SimRecordConfig,
-    seconds: float,
-    expert_hz: float,
-) -> None:
+class _ExpertDriver:
+    """Advances a scripted expert every ``every`` control ticks until it is done."""
+
+    def __init__(self, expert: Any, every: int) -> None:
+        self.expert, self.every = expert, every
+
+    def __call__(self, tick: int) -> None:
+        if self.expert is not None and tick % self.every == 0:
+            try:
+                next(self.expert)
+            except StopIteration:
+                self.expert = None
+
+
+def stream_names(ep: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The episode's pads and cameras by their recorded (and exported) names."""
+    sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
+    cameras = {c.name.replace("/", "_"): c for c in ep.cameras}
+    return sensors, cameras
+
+
+def sim_recorder(ep: Any, out_dir: Path, task: str) -> Recorder:
+    """A recorder on the simulated clock for every stream of ``ep`` (open it with ``with``)."""
+    sensors, cameras = stream_names(ep)
+    cfg = RecorderConfig(
+        out_dir=out_dir,
+        task=task,
+        overflow="wait",
+        sensors={n: SensorInfo(s.profile.name, s.arm) for n, s in sensors.items()},
+        cameras=tuple(cameras),
+    )
+    return Recorder(cfg, clock=_clock_of(ep.robot), clock_name="sim")
+
+
+def record_loop(ep: Any, rec: Recorder, *, seconds: float, drive: Callable[[int], None],
+                state_hz: float = 120.0, variation: str = "none") -> None:
+    """Step ``ep`` for ``seconds``, calling ``drive(tick)`` before each control tick (the
+    expert or a policy commands the arms there) and recording every stream as it comes."""
+    task, robot = ep.task, ep.robot
+    sensors, cameras = stream_names(ep)
     n_ticks = max(1, round(seconds / robot.control_dt_s))
-    every = max(1, round(1.0 / (expert_hz * robot.control_dt_s)))
-    expert = task.expert(RecordingRobot(robot, rec, source="expert")) if config.scripted else None
-    state_period = round(1e9 / config.state_hz)
+    state_period = round(1e9 / state_hz)
     joint_period = round(1e9 / 30.0)
     next_joints = robot.time_ns
     joint_names = {
@@ -152,11 +175,7 @@ def _loop(
     seen_camera = {n: 0 for n in cameras}
     events = {"first_contact": False, "perturbation": False}
     for k in range(n_ticks):
-        if expert is not None and k % every == 0:
-            try:
-                next(expert)
-            except StopIteration:
-                expert = None
+        drive(k)
         robot.step()
         t = robot.time_ns
         if t >= next_state:
@@ -201,5 +220,5 @@ def _loop(
         if not events["perturbation"] and task.perturbed_at_s is not None:
             events["perturbation"] = True
             rec.write_event(
-                "perturbation", {"time_s": task.perturbed_at_s, "variation": config.variation}
+                "perturbation", {"time_s": task.perturbed_at_s, "variation": variation}
             )

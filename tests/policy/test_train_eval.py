@@ -193,7 +193,8 @@ def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
     assert "stage 2/2" in out.stderr  # progress bars with rate and ETA go to stderr
     ev = subprocess.run(
         [*tactar_command(), "eval", str(run), "--episodes", "1", "--seconds", "1.5",
-         "--max-force", "0", "--json"],  # no safety stop: a 2-epoch policy may press hard
+         "--max-force", "0",  # no safety stop: a 2-epoch policy may press hard
+         "--record", str(tmp_path / "rollouts"), "--json"],
         capture_output=True, text=True, timeout=300, check=False,
     )
     assert ev.returncode == 0, ev.stderr
@@ -203,6 +204,15 @@ def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
     assert 0.0 <= episode["score"] <= 1.0 and episode["steps"] == 36
     assert episode["stopped"] is None
     assert "mean score" in ev.stdout
+    # the rollout is an episode file like a demonstration, its commands marked as the policy's
+    (recording,) = sorted((tmp_path / "rollouts").glob("*.mcap"))
+    assert episode["recording"] == str(recording)
+    from mcap.reader import make_reader
+
+    with recording.open("rb") as fh:
+        sources = [json.loads(m.data)["source"] for _, _, m in
+                   make_reader(fh).iter_messages(topics=["/arm/main/command"])]
+    assert len(sources) >= 36 and set(sources) == {"policy"}
     bad = subprocess.run([*tactar_command(), "eval", str(tmp_path / "nothing")],
                          capture_output=True, text=True, timeout=120, check=False)
     assert bad.returncode == 2 and "no such checkpoint" in bad.stderr
