@@ -88,12 +88,12 @@ def test_fast_policy_reacts_to_the_newest_tactile_reading(trained: TrainResult,
 def test_runner_drives_the_simulated_arm_through_the_robot_interface(
         trained: TrainResult) -> None:
     from tactar.policy._sim_eval import _SimReadings
-    from tactar.record._sim import sensor_key
+    from tactar.record._sim import stream_names
     from tactar.sim import open_episode
 
     policy = RDPPolicy.load(trained.checkpoint)
     with open_episode("wipe", seed=77, tactile_images=False, cameras=False) as ep:
-        sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
+        sensors, _ = stream_names(ep)
         runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, {}),
                               RunnerConfig(execute_steps=8))
         start = ep.robot.get_state("main").T_world_tcp.position.copy()
@@ -114,14 +114,14 @@ def test_runner_drives_the_simulated_arm_through_the_robot_interface(
 
 def test_a_broken_policy_holds_the_arm(trained: TrainResult) -> None:
     from tactar.policy._sim_eval import _SimReadings
-    from tactar.record._sim import sensor_key
+    from tactar.record._sim import stream_names
     from tactar.sim import open_episode
 
     policy = RDPPolicy.load(trained.checkpoint)
     with torch.no_grad():
         policy.model.tokenizer.head.bias.fill_(float("nan"))
     with open_episode("wipe", seed=5, tactile_images=False, cameras=False) as ep:
-        sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
+        sensors, _ = stream_names(ep)
         runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, {}))
         before = ep.robot.get_state("main").T_world_tcp.position.copy()
         with pytest.raises(FloatingPointError):
@@ -135,13 +135,13 @@ def test_a_broken_policy_holds_the_arm(trained: TrainResult) -> None:
 def test_contact_force_over_the_limit_stops_the_policy(trained: TrainResult) -> None:
     from tactar.geometry import Transform
     from tactar.policy._sim_eval import _SimReadings
-    from tactar.record._sim import sensor_key
+    from tactar.record._sim import stream_names
     from tactar.sim import open_episode
 
     policy = RDPPolicy.load(trained.checkpoint)
     with open_episode("wipe", seed=5, tactile_images=False, cameras=False) as ep:
         robot = ep.robot
-        sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
+        sensors, _ = stream_names(ep)
         runner = PolicyRunner(policy, robot, _SimReadings(sensors, {}),
                               RunnerConfig(max_contact_force_n=10.0))
         runner.step()  # free space: it acts
