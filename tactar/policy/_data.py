@@ -5,9 +5,10 @@ samples ``obs_stride`` steps apart, ending at ``t``), the action chunk ``t .. t+
 and the fast feedback (tactile PCA or wrench) at the same steps. Indices past an episode's
 ends repeat its first / last row, as in diffusion_policy's sampler.
 
-Relative trajectories (the paper's "relative trajectory"): every pose of a window is
-expressed in the frame of the measured TCP at ``t`` (``T_base^-1 T``), per arm, so the
-same motion learnt at one place of the table applies at another.
+Relative trajectories (the paper's "relative trajectory"): the commanded poses of a chunk
+are expressed in the frame of the measured TCP at ``t`` (``T_base^-1 T``), per arm, so the
+same motion learnt at one place of the table applies at another; the observed poses too
+when the policy has cameras (``WindowSpec.relative_obs``).
 """
 
 from __future__ import annotations

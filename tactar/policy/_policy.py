@@ -20,7 +20,13 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 from tactar.errors import InputError
-from tactar.policy._data import FeatureSpec, Normalizer, WindowSpec, action_to_targets, to_relative
+from tactar.policy._data import (
+    FeatureSpec,
+    Normalizer,
+    WindowSpec,
+    action_to_targets,
+    episode_proprio,
+)
 from tactar.policy._diffusion import DiffusionConfig, LatentDiffusion
 from tactar.policy._tokenizer import AsymmetricTokenizer, TokenizerConfig
 from tactar.policy._vision import ImageEncoder
@@ -257,15 +263,12 @@ class RDPPolicy:
         if not self._history:
             raise RuntimeError("observe() at least one step before plan()")
         window = self._window()
-        ep = {k: np.stack([np.asarray(o.values[k], np.float32).reshape(-1) for o in window])[None]
+        # the window as a one-window "episode", cut exactly as in training
+        ep = {k: np.stack([np.asarray(o.values[k], np.float32).reshape(-1) for o in window])
               for k in self.features.proprio}
-        parts = []
-        for key in self.features.proprio:
-            x = ep[key]
-            if self.meta.window.relative_obs and key.endswith("_robot_tcp_pose"):
-                x = to_relative(x, x[:, -1:, :])
-            parts.append(x)
-        proprio = self.meta.proprio_norm(np.concatenate(parts, axis=-1))
+        proprio = self.meta.proprio_norm(episode_proprio(
+            ep, self.features, np.arange(len(window))[None],
+            relative=bool(self.meta.window.relative_obs)))
         images = {k: torch.from_numpy(np.stack([_resize(o.images[k], self.meta.model.image_hw)
                                                 for o in window])[None]).to(self.device)
                   for k in self.features.cameras}
