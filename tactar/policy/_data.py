@@ -216,16 +216,23 @@ def load_replay(path: str | Path, *, image_hw: tuple[int, int] = (96, 128),
     return ReplayData(p, data, ends, float(attrs.get("rate_hz", 24.0)), attrs, pcas)
 
 
-def _resized_images(arr: Any, image_hw: tuple[int, int]) -> NDArray[np.uint8]:
+def resize_image(image: NDArray[np.uint8], hw: tuple[int, int]) -> NDArray[np.uint8]:
+    """An RGB image at the policy's (H, W): the one resize of training and run time."""
     import cv2
 
+    if image.shape[:2] == tuple(hw):
+        return np.asarray(image, np.uint8)
+    return cv2.resize(image, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
+
+
+def _resized_images(arr: Any, image_hw: tuple[int, int]) -> NDArray[np.uint8]:
     h, w = image_hw
     out = np.empty((arr.shape[0], h, w, 3), np.uint8)
     step = max(1, arr.chunks[0] if hasattr(arr, "chunks") else 64)
     for a in range(0, arr.shape[0], step):
         block = np.asarray(arr[a:a + step])
         for i, img in enumerate(block):
-            out[a + i] = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+            out[a + i] = resize_image(img, image_hw)
     return out
 
 

@@ -26,6 +26,7 @@ from tactar.policy._data import (
     WindowSpec,
     action_to_targets,
     episode_proprio,
+    resize_image,
 )
 from tactar.policy._diffusion import DiffusionConfig, LatentDiffusion
 from tactar.policy._tokenizer import AsymmetricTokenizer, TokenizerConfig
@@ -269,7 +270,7 @@ class RDPPolicy:
         proprio = self.meta.proprio_norm(episode_proprio(
             ep, self.features, np.arange(len(window))[None],
             relative=bool(self.meta.window.relative_obs)))
-        images = {k: torch.from_numpy(np.stack([_resize(o.images[k], self.meta.model.image_hw)
+        images = {k: torch.from_numpy(np.stack([resize_image(o.images[k], self.meta.model.image_hw)
                                                 for o in window])[None]).to(self.device)
                   for k in self.features.cameras}
         cond = self.model.condition(torch.from_numpy(proprio).to(self.device), images)
@@ -311,11 +312,3 @@ class RDPPolicy:
         feedback (they are already in the past when the plan arrives)."""
         for _ in range(min(steps, max(0, self.steps_left - 1))):
             self.act()
-
-
-def _resize(image: NDArray[np.uint8], hw: tuple[int, int]) -> NDArray[np.uint8]:
-    import cv2
-
-    if image.shape[:2] == tuple(hw):
-        return np.asarray(image, np.uint8)
-    return cv2.resize(image, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
