@@ -18,7 +18,8 @@ from numpy.typing import NDArray
 from tactar.errors import InputError
 from tactar.geometry import Transform, matrix_to_quat, quat_to_matrix, rotation_6d, rotation_from_6d
 from tactar.policy._policy import Observation, RDPPolicy
-from tactar.robot import GripperCommand, Robot
+from tactar.robot import ArmState, GripperCommand, Robot
+from tactar.tactile.pca import TactilePCA
 
 
 class SensorReadings(Protocol):
@@ -78,17 +79,28 @@ class PolicyRunner:
                 f"the policy drives arm(s) {', '.join(missing)} that the robot does not have "
                 f"(it has {', '.join(robot.arm_names)})"
             )
+        # the checkpoint's PCA (the export's), applied by the project's one embedding code
+        self._pcas = {
+            sensor: TactilePCA(sensor=p["profile"], mean=np.asarray(p["mean"], np.float64),
+                               components=np.asarray(p["components"], np.float64),
+                               explained_variance=np.zeros(len(p["components"])),
+                               reconstruction_rmse_px=np.zeros(0))
+            for sensor, p in policy.meta.pcas.items() if sensor in policy.features.sensors
+        }
         self.stats = RunnerStats()
         self.stopped: str | None = None
         """Why the runner stopped acting (the arms hold), or None while it acts."""
         self._executed = 0
 
-    def observation(self) -> Observation:
-        """This step's observation under the dataset's keys (docs/data.md)."""
-        f, meta = self.policy.features, self.policy.meta
+    def observation(self, states: dict[str, ArmState] | None = None) -> Observation:
+        """This step's observation under the dataset's keys (docs/data.md); ``states``:
+        the arms' states already read this step (else they are read)."""
+        f = self.policy.features
+        if states is None:
+            states = {arm: self.robot.get_state(arm) for arm in f.arms}
         values: dict[str, Any] = {}
         for arm in f.arms:
-            s = self.robot.get_state(arm)
+            s = states[arm]
             R = quat_to_matrix(s.T_world_tcp.quat_wxyz)
             values[f"{arm}_robot_tcp_pose"] = np.concatenate([s.T_world_tcp.position,
                                                               rotation_6d(R)])
@@ -96,15 +108,11 @@ class PolicyRunner:
             values[f"{arm}_robot_gripper_force"] = np.array([s.gripper_force_n])
             values[f"{arm}_robot_tcp_wrench"] = np.asarray(s.wrench_tcp, np.float64)
         for sensor in f.sensors:
-            pca = meta.pcas[sensor]
+            pca = self._pcas[sensor]
             flow = self.readings.marker_flow(sensor)
-            n = pca["mean"].shape[0] // 2
-            flow = np.zeros((n, 2)) if flow is None else np.asarray(flow, np.float64)
-            if flow.shape != (n, 2):
-                raise InputError(f"sensor {sensor}: flow of shape {flow.shape}, the policy's "
-                                 f"PCA expects ({n}, 2)")
-            values[f"{sensor}_marker_offset_emb"] = (flow.reshape(-1) - pca["mean"]) @ \
-                pca["components"].T
+            if flow is None:  # before the first frame: the unloaded gel
+                flow = np.zeros((pca.marker_count, 2))
+            values[f"{sensor}_marker_offset_emb"] = pca.transform(flow)
         images = {}
         for key in f.cameras:
             img = self.readings.camera_rgb(key[: -len("_img")])
@@ -121,15 +129,16 @@ class PolicyRunner:
         cfg = self.config
         if self.stopped is not None:
             return
+        states = {arm: self.robot.get_state(arm) for arm in self.policy.features.arms}
         if cfg.max_contact_force_n is not None:
-            for arm in self.policy.features.arms:
-                force = float(np.linalg.norm(self.robot.get_state(arm).wrench_tcp[:3]))
+            for arm, state in states.items():
+                force = float(np.linalg.norm(state.wrench_tcp[:3]))
                 if force > cfg.max_contact_force_n:
                     self.hold()
                     self.stopped = (f"{arm}: contact force {force:.1f} N > "
                                     f"{cfg.max_contact_force_n:g} N")
                     return
-        obs = self.observation()
+        obs = self.observation(states)
         self.policy.observe(obs)
         if self.policy.steps_left == 0 or self._executed >= self.execute_steps:
             t0 = time.perf_counter()
