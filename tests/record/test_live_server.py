@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import socket
-import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.server.server_doubles import TOKEN, make_settings, wait_for
+
 pytest.importorskip("mujoco")
 
-TOKEN = "record-test-token"
+_wait = partial(wait_for, timeout_s=20.0)  # raises TimeoutError when not reached
 
 
 def _free_port() -> int:
@@ -20,38 +22,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait(predicate, timeout_s: float = 20.0) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def test_preview_watches_the_server_and_its_buttons_drive_the_recorder(tmp_path: Path) -> None:
     import viser
 
     from tactar.preview import LivePreview
     from tactar.record import Recorder, RecorderConfig, load_episode
-    from tactar.server import ServerThread, ServeSettings, build_rig
+    from tactar.server import ServerThread, build_rig
 
-    web = tmp_path / "web"
-    web.mkdir()
-    (web / "index.html").write_text("<!doctype html><title>t</title>")
-    settings = ServeSettings.model_validate(
-        {
-            "host": "127.0.0.1",
-            "port": 0,
-            "tls": False,
-            "token": TOKEN,
-            "web_dir": web,
-            "calibration_dir": tmp_path / "calibration",
-            "config_dir": tmp_path / "config",
-            "sim": True,
-            "sim_cameras": False,
-        }
-    )
+    settings = make_settings(tmp_path, sim=True, sim_cameras=False)
     rig = build_rig(settings)
     rig.recorder = Recorder(RecorderConfig(out_dir=tmp_path / "rec", task="teleop", fsync=False))
     viewer = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
