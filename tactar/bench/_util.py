@@ -68,3 +68,13 @@ class Figure:
             f"{mark} {self.name:52s} {self.value:10.3f} {self.unit:6s} "
             f"(target {sign} {self.target:g} {self.unit}{ratio})"
         )
+
+
+def process_cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far (Linux ``/proc``; NaN elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")

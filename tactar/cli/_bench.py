@@ -76,6 +76,47 @@ def register(app: typer.Typer) -> None:
         )
         _emit(r, as_json)
 
+    @bench.command("live")
+    def live(
+        task: Annotated[str, typer.Option(help="simulated task (lift: two arms)")] = "wipe",
+        seconds: Annotated[float, typer.Option(help="measured seconds")] = 60.0,
+        watchers: Annotated[int, typer.Option(help="watching clients (one never reads)")] = 20,
+        flood_s: Annotated[float, typer.Option(help="seconds of 10 kHz ping flood after")] = 10.0,
+        config: Annotated[
+            str | None, typer.Option(help="serve settings (TOML) for the server under test")
+        ] = None,
+        as_json: JsonOpt = False,
+    ) -> None:
+        """`tactar serve` (default rig) under a controller, many watchers and a hostile one."""
+        from tactar.bench.live import LiveLoad, figures_table, run_live_benchmark
+
+        load = LiveLoad(task=task, seconds=seconds, watchers=watchers, flood_s=flood_s,
+                        config=config)
+        r = run_live_benchmark(load)
+        typer.echo(
+            f"live-loop benchmark: tactar serve --task {task} (wrist camera + both pads per arm), "
+            f"1 controller at {load.uplink_hz:g} Hz + {watchers} watchers (1 never reads) for "
+            f"{seconds:g} s, then a {load.flood_hz:g} Hz ping flood for {flood_s:g} s; "
+            f"{r['cpu_count']} cores"
+        )
+        typer.echo(
+            f"  machine speed reference: cv2.cvtColor BGR->grey 320x240 = "
+            f"{r['reference_cvtcolor_us']:.1f} us (compare figures across machines with this)"
+        )
+        for f in figures_table(r):
+            typer.echo("  " + f.line())
+        typer.echo(
+            f"  clutch drops {r['clutch_drops']} (+{r['clutch_drops_in_flood']} in the flood) "
+            f"{r['drop_faults']}; engaged {100 * r['engaged_fraction']:.1f}% of states; "
+            f"control stalls {r['control_stalls']}; echo round trip p50/p99 "
+            f"{r['echo_round_trip_ms'].get('p50')}/{r['echo_round_trip_ms'].get('p99')} ms; "
+            f"flood sent {r['flood'].get('rate_hz')} msg/s; server CPU "
+            f"{r['server_cpu_percent']:.0f}% of a core"
+        )
+        if r["client_errors"]:
+            typer.echo(f"  client errors: {r['client_errors']}")
+        _emit(r, as_json)
+
     @bench.command("web")
     def web(
         duration_s: Annotated[float, typer.Option(help="measured seconds per run")] = 5.0,

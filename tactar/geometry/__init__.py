@@ -26,10 +26,12 @@ from tactar.geometry._quat import (
     xyzw_to_wxyz,
 )
 from tactar.geometry._transform import Transform, rotation_6d, rotation_from_6d
+from tactar.geometry._vector import cross3, vector_norm
 
 __all__ = [
     "R_ROBOT_FROM_XR",
     "Transform",
+    "cross3",
     "matrix_to_quat",
     "quat_angle",
     "quat_conjugate",
@@ -44,6 +46,7 @@ __all__ = [
     "robot_pose_to_xr",
     "rotation_6d",
     "rotation_from_6d",
+    "vector_norm",
     "wxyz_to_xyzw",
     "xr_pose_to_robot",
     "xyzw_to_wxyz",

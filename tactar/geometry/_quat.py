@@ -1,6 +1,13 @@
-"""Unit quaternions in ``[w, x, y, z]`` order, vectorised over leading axes."""
+"""Unit quaternions in ``[w, x, y, z]`` order, vectorised over leading axes.
+
+A single quaternion (shape (4,)) takes a scalar path in plain Python floats: the control
+and simulation threads handle one pose at a time, where NumPy's per-call overhead (and its
+BLAS calls, which release the interpreter lock) cost more than the arithmetic.
+"""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -15,8 +22,25 @@ def _as_quat(q: ArrayLike) -> Array:
     return q
 
 
+def _single(q: ArrayLike) -> tuple[float, float, float, float] | None:
+    """The four floats of a single (4,) quaternion, else None (batched input)."""
+    if isinstance(q, np.ndarray) and q.shape == (4,):
+        w, x, y, z = q.tolist()
+        return float(w), float(x), float(y), float(z)
+    return None
+
+
 def quat_normalize(q: ArrayLike) -> Array:
     """Unit quaternion with a non-negative w (the canonical one of the pair ``q``, ``-q``)."""
+    one = _single(q)
+    if one is not None:
+        w, x, y, z = one
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if not (n >= 1e-12 and math.isfinite(n)):
+            raise ValueError("cannot normalise a zero or non-finite quaternion")
+        if w < 0.0:
+            n = -n
+        return np.array([w / n, x / n, y / n, z / n])
     q = _as_quat(q)
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(norm < 1e-12) or not np.all(np.isfinite(norm)):
@@ -32,6 +56,16 @@ def quat_conjugate(q: ArrayLike) -> Array:
 
 def quat_multiply(q1: ArrayLike, q2: ArrayLike) -> Array:
     """Hamilton product ``q1 * q2`` (apply ``q2`` first, then ``q1``)."""
+    one, two = _single(q1), _single(q2)
+    if one is not None and two is not None:
+        w1, x1, y1, z1 = one
+        w2, x2, y2, z2 = two
+        return np.array([
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ])
     a = _as_quat(q1)
     b = _as_quat(q2)
     w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
@@ -49,6 +83,18 @@ def quat_multiply(q1: ArrayLike, q2: ArrayLike) -> Array:
 
 def quat_to_matrix(q: ArrayLike) -> Array:
     """Rotation matrix (..., 3, 3) of a (not necessarily unit) quaternion."""
+    one = _single(q)
+    if one is not None:
+        w, x, y, z = one
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if n == 0.0:
+            return np.full((3, 3), np.nan)
+        w, x, y, z = w / n, x / n, y / n, z / n
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ])
     q = _as_quat(q)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     w, x, y, z = np.moveaxis(q, -1, 0)
@@ -149,6 +195,14 @@ def quat_rotate(q: ArrayLike, v: ArrayLike) -> Array:
 
 def quat_angle(q1: ArrayLike, q2: ArrayLike) -> Array:
     """Angle (rad, in [0, pi]) of the rotation taking ``q1`` to ``q2``."""
+    one, two = _single(q1), _single(q2)
+    if one is not None and two is not None:
+        n1 = math.sqrt(sum(c * c for c in one))
+        n2 = math.sqrt(sum(c * c for c in two))
+        if n1 * n2 == 0.0:
+            return np.float64(np.nan)
+        dot = abs(sum(a * b for a, b in zip(one, two, strict=True))) / (n1 * n2)
+        return np.float64(2.0 * math.acos(min(max(dot, 0.0), 1.0)))
     a = _as_quat(q1) / np.linalg.norm(q1, axis=-1, keepdims=True)
     b = _as_quat(q2) / np.linalg.norm(q2, axis=-1, keepdims=True)
     dot = np.abs(np.sum(a * b, axis=-1))

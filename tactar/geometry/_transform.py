@@ -25,7 +25,7 @@ class Transform:
     def __post_init__(self) -> None:
         p = np.asarray(self.position, dtype=np.float64).reshape(3)
         q = quat_normalize(np.asarray(self.quat_wxyz, dtype=np.float64).reshape(4))
-        if not np.all(np.isfinite(p)):
+        if not np.isfinite(p).all():
             raise ValueError(f"transform position must be finite, got {p}")
         object.__setattr__(self, "position", p)
         object.__setattr__(self, "quat_wxyz", q)

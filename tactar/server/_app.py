@@ -20,23 +20,22 @@ See <a href="/api/state">/api/state</a>.</p>"""
 
 
 def create_app(settings: ServeSettings, *, rig: Rig | None = None) -> FastAPI:
-    """The app. ``rig`` defaults to the one the settings describe (built at startup).
+    """The app. ``rig`` defaults to the one the settings describe.
 
-    The lifespan opens the rig, starts the feeds and the state stream, and closes
-    everything on shutdown. ``app.state.token`` is the session token.
+    Everything that can be wrong with the settings (an unknown task or sensor profile, a
+    corrupt calibration file) fails here, as a :class:`tactar.errors.ConfigError`, before
+    anything listens. The lifespan opens the rig, starts the feeds and the state stream,
+    and closes everything on shutdown. ``app.state.token`` is the session token.
     """
     token = session_token(settings)
+    if rig is None:
+        from tactar.server._build import build_rig
+
+        rig = build_rig(settings)
+    core = ServerCore(settings, rig, token=token)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        if rig is None:
-            from tactar.server._build import build_rig
-
-            the_rig = build_rig(settings)
-        else:
-            the_rig = rig
-        core = ServerCore(settings, the_rig, token=token)
-        app.state.core = core
         await core.start()
         try:
             yield
@@ -47,6 +46,7 @@ def create_app(settings: ServeSettings, *, rig: Rig | None = None) -> FastAPI:
                   redoc_url=None, openapi_url="/api/openapi.json")
     app.state.settings = settings
     app.state.token = token
+    app.state.core = core
     app.include_router(_api.router)
     app.include_router(_ws.router)
     web_dir = settings.resolved_web_dir()

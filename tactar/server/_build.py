@@ -8,6 +8,7 @@ import logging
 from tactar.errors import ConfigError
 from tactar.server._rig import ArrowFeed, CameraFeed, Rig, TactileFeed
 from tactar.server._settings import ServeSettings
+from tactar.server._sim_pads import SimPadFeed, SimPadWorker
 from tactar.server._tracking_process import ProcessTactileFeed
 from tactar.tactile._profile import load_profile
 
@@ -53,12 +54,16 @@ def _sim_rig(settings: ServeSettings) -> Rig:
         task.attach(robot)
     feeds: list[ArrowFeed] = []
     cams: list[CameraFeed] = []
+    pads = SimPadWorker() if settings.streams.tracking_process else None
     for arm in robot.arm_names:
         if settings.sim_tactile:
             for k, side in enumerate("ab"):
                 sensor = sim.SimTactileSensor(robot, arm, side, seed=k)
-                feeds.append(TactileFeed(sensor.profile, sensor.source(), name=sensor.name,
-                                         arm=arm))
+                if pads is not None:
+                    feeds.append(SimPadFeed(sensor, pads, arm=arm))
+                else:
+                    feeds.append(TactileFeed(sensor.profile, sensor.source(),
+                                             name=sensor.name, arm=arm))
         if settings.sim_cameras:
             name = f"{arm}/wrist"
             cams.append(_camera_feed(sim.SimCamera(robot, name, fps=settings.streams.camera_hz),

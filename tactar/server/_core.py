@@ -11,8 +11,10 @@ frames themselves. Whatever goes to a client is handed to the loop with
 from __future__ import annotations
 
 import asyncio
+import collections
 import concurrent.futures
 import contextlib
+import dataclasses
 import functools
 import logging
 import secrets
@@ -25,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import ValidationError
 
+from tactar.geometry import vector_norm
+from tactar.robot import ArmState
 from tactar.server import _messages as m
 from tactar.server._control import ControlThread
 from tactar.server._hub import Client, Hub
@@ -33,9 +37,11 @@ from tactar.server._settings import ServeSettings
 from tactar.tactile._types import ArrowField
 from tactar.teleop import (
     Action,
+    ArmStatus,
     HandSample,
     Teleoperator,
     XRCalibration,
+    check_calibration,
     default_calibration,
     delete_calibration,
     load_calibration,
@@ -45,8 +51,26 @@ from tactar.teleop import (
 log = logging.getLogger("tactar.server")
 
 _INVALID_TYPES = {
-    "finite_number", "greater_than_equal", "less_than_equal", "greater_than", "less_than",
+    "value_error", "finite_number", "greater_than_equal", "less_than_equal", "greater_than",
+    "less_than",
 }
+
+
+@dataclass(frozen=True)
+class _ArmSnapshot:
+    state: ArmState
+    status: ArmStatus
+    joints: tuple[tuple[str, ...], np.ndarray] | None
+
+
+@dataclass(frozen=True)
+class _Snapshot:
+    """What the newest state tick saw (the REST view reads it from any thread)."""
+
+    t_ns: int
+    arms: dict[str, _ArmSnapshot]
+    recording: m.RecordingStatus
+    controller_id: int | None
 
 
 @dataclass
@@ -83,6 +107,15 @@ def classify_validation_error(exc: ValidationError) -> tuple[m.ErrorCode, str]:
     return "malformed", f"{where}: {first['msg']}"
 
 
+def _percentiles_ms(samples_ns: list[int]) -> dict[str, float | int]:
+    if not samples_ns:
+        return {"n": 0}
+    a = np.asarray(samples_ns, dtype=np.float64) * 1e-6
+    p50, p99 = np.percentile(a, [50, 99])
+    return {"n": int(a.size), "p50": round(float(p50), 3), "p99": round(float(p99), 3),
+            "max": round(float(a.max()), 3)}
+
+
 class ServerCore:
     """Connections, control, teleoperation and the downlink streams of one server."""
 
@@ -114,7 +147,19 @@ class ServerCore:
         self._wrench_index = 0
         self._started_ns = time.monotonic_ns()
         self._clients: dict[int, Client] = {}  # control thread's view of the connections
-        self.control = ControlThread(self.tick, period_s=1.0 / settings.streams.state_hz)
+        self._stall_s = 0.0  # set by the watchdog: the clutch is released on the next beat
+        self.frame_lag_ns: collections.deque[int] = collections.deque(maxlen=4096)
+        """Controller frame arrived -> its commands sent to the robot, newest frames."""
+        self._snapshot: _Snapshot | None = None
+        self.control = ControlThread(
+            self.tick,
+            period_s=1.0 / settings.streams.state_hz,
+            lane_limit=settings.streams.uplink_queue,
+            priority_lane=lambda: self.controller_id,
+            on_error=self._on_control_error,
+            stall_s=settings.streams.control_stall_s,
+            on_stall=self._on_stall,
+        )
         self._closed = False
         self._close_lock = threading.Lock()
         # starting / finalising an episode file can take a while: never on the control thread
@@ -128,12 +173,15 @@ class ServerCore:
         self.loop = asyncio.get_running_loop()
         self._started_ns = time.monotonic_ns()
         await asyncio.to_thread(self.rig.open)
+        await asyncio.to_thread(self._start_feeds)  # worker processes take a moment
+        self.control.start()
+        self.ready = True
+
+    def _start_feeds(self) -> None:
         for feed in self.rig.feeds:
             feed.start(self._make_arrow_publisher(feed.name))
         for cam in self.rig.cameras:
             cam.start(self._make_camera_publisher(cam.name))
-        self.control.start()
-        self.ready = True
 
     async def stop(self) -> None:
         self.ready = False
@@ -164,17 +212,20 @@ class ServerCore:
 
     def open_client(self, client: Client) -> None:
         self.hub.add(client)
-        self.control.submit(self._connect, client)
+        self.control.submit(self._connect, client, lane=client.id, bounded=False)
 
     def receive_text(self, client: Client, text: str) -> None:
-        self.control.submit(self.handle_text, client, text, time.monotonic_ns())
+        received_ns = client.last_received_ns or time.monotonic_ns()
+        if not self.control.submit(self.handle_text, client, text, received_ns, lane=client.id):
+            client.stats.uplink_dropped += 1  # only this client's messages are lost
 
     def receive_bytes(self, client: Client, data: bytes) -> None:
-        self.control.submit(self.handle_bytes, client, data)
+        if not self.control.submit(self.handle_bytes, client, data, lane=client.id):
+            client.stats.uplink_dropped += 1
 
     def close_client(self, client: Client) -> None:
         self.hub.remove(client)
-        self.control.submit(self.disconnect, client)
+        self.control.submit(self.disconnect, client, lane=client.id, bounded=False)
 
     async def _close_after_flush(self, client: Client, code: int) -> None:
         loop = asyncio.get_running_loop()
@@ -192,6 +243,28 @@ class ServerCore:
             loop.call_soon_threadsafe(functools.partial(fn, *args))
 
     # ------------------------------------------------------ control thread side
+
+    def _on_control_error(self, exc: BaseException) -> None:
+        """Control thread: a tick or the loop failed unexpectedly; hold and go on."""
+        self.errors["control"] += 1
+        self.teleop.release_all(f"server error: {type(exc).__name__}; press grip again")
+
+    def _on_stall(self, stalled_s: float) -> None:
+        """Watchdog thread: the control loop stopped beating. Hold every arm from here
+        (the robot is thread-safe); the clutch is released when the loop beats again."""
+        self._stall_s = stalled_s
+        for arm in self.robot.arm_names:
+            try:
+                self.robot.hold(arm)
+            except Exception as exc:
+                log.error("watchdog could not hold arm %s: %s", arm, exc)
+
+    def _after_stall(self) -> None:
+        """Control thread: the first beat after a stall releases every clutch."""
+        stalled_s, self._stall_s = self._stall_s, 0.0
+        ms = round(max(stalled_s, self.control.stats.longest_stall_s) * 1000)
+        self.teleop.release_all(f"control loop stalled for {ms} ms; press grip again")
+        self.errors["control_stall"] += 1
 
     def token_ok(self, token: str | None) -> bool:
         return token is not None and secrets.compare_digest(token.encode(), self.token.encode())
@@ -230,6 +303,8 @@ class ServerCore:
         """One text frame from ``client`` that arrived at ``received_ns``; never raises."""
         if received_ns is None:
             received_ns = time.monotonic_ns()
+        if self._stall_s:
+            self._after_stall()
         limit = self.settings.streams.max_message_bytes
         if len(text) > limit or len(text.encode("utf-8")) > limit:
             self._error(client, "too_large", f"message larger than {limit} bytes")
@@ -324,6 +399,7 @@ class ServerCore:
             return
         self._echo = (msg.seq, msg.t_client_ms, now)
         self.teleop.update(hands, now)
+        self.frame_lag_ns.append(time.monotonic_ns() - received_ns)
         listener = self.rig.controller_listener
         if listener is not None:
             for name, sample in hands.items():
@@ -335,10 +411,10 @@ class ServerCore:
 
     def _hand_sample(self, hand: m.Hand) -> HandSample:
         buttons = frozenset(k for k, v in hand.buttons.model_dump().items() if v)
-        if not hand.tracked:
+        if not hand.tracked or hand.position is None or hand.quaternion_xyzw is None:
             return HandSample(False, None, hand.trigger, hand.grip, buttons)
         q = np.asarray(hand.quaternion_xyzw, dtype=np.float64)
-        if float(np.linalg.norm(q)) < 1e-6:
+        if vector_norm(q) < 1e-6:
             raise ValueError("zero quaternion")
         T = self.calibration.controller_in_world(hand.position, q)
         return HandSample(True, T, hand.trigger, hand.grip, buttons)
@@ -383,11 +459,12 @@ class ServerCore:
                 self._error(client, "malformed", "calibration set needs T_xr_world")
                 return
             try:
-                T = m.pose_from_wire(msg.T_xr_world)
+                check_calibration(msg.T_xr_world.position, msg.T_xr_world.quaternion_xyzw)
+                calibration = XRCalibration(m.pose_from_wire(msg.T_xr_world), is_default=False)
             except ValueError as exc:
                 self._error(client, "invalid_value", f"T_xr_world: {exc}")
                 return
-            self.calibration = XRCalibration(T, is_default=False)
+            self.calibration = calibration
             save_calibration(self.settings.calibration_dir, self.calibration)
         self._event("calibration", {"T_xr_world": m.pose_to_wire(
             self.calibration.T_xr_world).model_dump()})
@@ -490,15 +567,26 @@ class ServerCore:
             st.frames += 1
             st.marker_count = sample.marker_count or st.marker_count
 
+    def _last_uplink_ns(self) -> int | None:
+        """When the controller's newest message arrived (stamped on the loop, so a message
+        still waiting for the control thread counts: the deadman measures the link)."""
+        client = self._clients.get(self.controller_id) if self.controller_id else None
+        return None if client is None else client.last_received_ns
+
     def tick(self, now_ns: int) -> None:
         """Deadman, sensor staleness, the state and wrench streams."""
-        if self.teleop.check_deadman(now_ns):
+        if self._stall_s:
+            self._after_stall()
+        if self.teleop.check_deadman(now_ns, last_uplink_ns=self._last_uplink_ns()):
             log.warning("deadman fired: arms hold, clutch released")
         self._check_stale(now_ns)
         arms: dict[str, m.ArmStateMsg] = {}
+        snapshot_arms: dict[str, _ArmSnapshot] = {}
         for arm in self.robot.arm_names:
             st = self.robot.get_state(arm)
             status = self.teleop.status(arm)
+            snapshot_arms[arm] = _ArmSnapshot(st, dataclasses.replace(status),
+                                              self.robot.joint_state(arm))
             arms[arm] = m.ArmStateMsg(
                 T_xr_tcp=m.pose_to_wire(self.calibration.tcp_in_xr(st.T_world_tcp)),
                 gripper_width_m=float(st.gripper_width_m),
@@ -516,8 +604,10 @@ class ServerCore:
         if self._echo is not None and self.controller_id is not None:
             seq, t_client_ms, recv_ns = self._echo
             echo = m.Echo(seq=seq, t_client_ms=t_client_ms, held_ms=(now_ns - recv_ns) * 1e-6)
-        msg = m.StateMsg(t_server_ns=now_ns, arms=arms, recording=self.recording_status(),
+        recording = self.recording_status()
+        msg = m.StateMsg(t_server_ns=now_ns, arms=arms, recording=recording,
                          controller_id=self.controller_id, echo=echo)
+        self._snapshot = _Snapshot(now_ns, snapshot_arms, recording, self.controller_id)
         self._to_loop(self.hub.broadcast, "state", m.to_json(msg))
 
     def _wrench(self, arm: str, wrench: np.ndarray, now_ns: int) -> None:
@@ -551,24 +641,48 @@ class ServerCore:
     # ------------------------------------------------------------- REST view
 
     def api_state(self) -> dict[str, object]:
-        """The REST view (call it on the control thread: ``control.call(core.api_state)``)."""
-        arms = {}
-        for arm in self.robot.arm_names:
-            st = self.robot.get_state(arm)
-            status = self.teleop.status(arm)
-            arms[arm] = {
-                "tcp": st.T_world_tcp.to_dict(),
-                "gripper_width": float(st.gripper_width_m),
-                "gripper_force": float(st.gripper_force_n),
-                "engaged": status.engaged,
-                "holding": bool(st.holding),
-                "fault": status.fault,
-            }
-            joints = self.robot.joint_state(arm)
-            if joints is not None:
-                arms[arm]["joints"] = {"names": list(joints[0]), "position": joints[1].tolist()}
+        """The REST view, from the newest state tick: any thread may call it and it never
+        waits for the control thread (so it answers, with ``fault``, even in a stall)."""
+        snap = self._snapshot
+        now_ns = time.monotonic_ns()
+        arms: dict[str, object] = {}
+        if snap is not None:
+            for arm, a in snap.arms.items():
+                st = a.state
+                entry: dict[str, object] = {
+                    "tcp": st.T_world_tcp.to_dict(),
+                    "time_ns": int(st.time_ns),
+                    "gripper_width": float(st.gripper_width_m),
+                    "gripper_force": float(st.gripper_force_n),
+                    "engaged": a.status.engaged,
+                    "holding": bool(st.holding),
+                    "fault": a.status.fault,
+                }
+                if a.joints is not None:
+                    entry["joints"] = {"names": list(a.joints[0]),
+                                       "position": a.joints[1].tolist()}
+                arms[arm] = entry
+        control = self.control
+        age_s = None if snap is None else (now_ns - snap.t_ns) * 1e-9
+        fault = ""
+        if control.stalled:
+            fault = f"control loop stalled for {control.stalled_s:.2f} s: arms held"
+        elif not control.alive:
+            fault = "control loop stopped"
         return {
             "arms": arms,
+            "fault": fault,
+            "control": {
+                "alive": control.alive,
+                "state_age_s": age_s,
+                "stalls": control.stats.stalls,
+                "longest_stall_s": round(control.stats.longest_stall_s, 3),
+                "tick_errors": control.stats.tick_errors,
+                "loop_errors": control.stats.loop_errors,
+                "jobs": control.stats.jobs,
+                "ticks": control.stats.ticks,
+                "frame_lag_ms": _percentiles_ms(list(self.frame_lag_ns)),
+            },
             "sensors": {
                 s.name: {
                     "arm": s.arm,
@@ -578,9 +692,10 @@ class ServerCore:
                     "frames": s.frames,
                     "stale": s.stale,
                 }
-                for s in self.sensors.values()
+                for s in list(self.sensors.values())
             },
-            "recording": self.recording_status().model_dump(),
+            "recording": (snap.recording if snap is not None
+                          else self.recording_status()).model_dump(),
             "controller_id": self.controller_id,
             "clients": [
                 {
@@ -589,13 +704,15 @@ class ServerCore:
                     "client": c.label,
                     "sent": c.stats.sent,
                     "dropped": c.stats.dropped,
+                    "uplink_dropped": c.stats.uplink_dropped,
+                    "uplink_throttled_s": round(c.uplink.throttled_s, 3),
                     "pending": c.pending,
                     "errors": dict(c.stats.errors),
                 }
-                for c in list(self._clients.values())
+                for c in list(self.hub.clients.values())
             ],
             "errors": dict(self.errors),
-            "uplink_overflow": self.control.dropped,
+            "uplink_overflow": control.stats.dropped,
             "calibration": {
                 "T_xr_world": self.calibration.T_xr_world.to_dict(),
                 "default": self.calibration.is_default,

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Literal
@@ -30,16 +31,51 @@ class ClientStats:
     sent: int = 0
     dropped: int = 0
     replies_dropped: int = 0
+    uplink_dropped: int = 0
+    """Messages from this client dropped because its control-thread lane was full."""
     errors: Counter[str] = field(default_factory=Counter)
+
+
+class UplinkBudget:
+    """A token bucket on a client's uplink: ``rate_hz`` messages a second, ``burst`` at once.
+
+    The receive loop waits for a token before it reads the next message, so a client that
+    sends faster is slowed down by TCP itself (its socket fills) and costs the server
+    nothing beyond the budget; a well-behaved client never waits.
+    """
+
+    def __init__(self, rate_hz: float, burst: int) -> None:
+        self.rate_hz = float(rate_hz)
+        self.burst = float(burst)
+        self._tokens = self.burst
+        self._t = time.monotonic()
+        self.throttled_s = 0.0
+        """Total time this client was made to wait."""
+
+    def delay_s(self) -> float:
+        """Take a token; the seconds to wait before it is there (0: read now)."""
+        now = time.monotonic()
+        self._tokens = min(self.burst, self._tokens + (now - self._t) * self.rate_hz)
+        self._t = now
+        self._tokens -= 1.0
+        if self._tokens >= 0.0:
+            return 0.0
+        wait = -self._tokens / self.rate_hz
+        self.throttled_s += wait
+        return wait
 
 
 class Client:
     """One WebSocket connection and its send slots. Only touch it from the event loop."""
 
-    def __init__(self, client_id: int, websocket: WebSocket, *, has_token: bool) -> None:
+    def __init__(self, client_id: int, websocket: WebSocket, *, has_token: bool,
+                 uplink: UplinkBudget | None = None) -> None:
         self.id = client_id
         self.ws = websocket
         self.has_token = has_token
+        self.uplink = uplink or UplinkBudget(rate_hz=1000.0, burst=200)
+        self.last_received_ns: int | None = None
+        """Monotonic time the last message from this client arrived (the deadman's clock)."""
         self.role: Role = "watch"
         self.greeted = False
         """Loop side: the welcome is queued, streams may flow."""

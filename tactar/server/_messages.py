@@ -15,7 +15,7 @@ from typing import Annotated, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
 
 from tactar.geometry import Transform, wxyz_to_xyzw, xyzw_to_wxyz
 from tactar.tactile._types import ArrowField
@@ -74,8 +74,9 @@ class Hand(_Msg):
     """One controller in one XR frame; pose of the grip space in ``local-floor``."""
 
     tracked: bool
-    position: Vec3 = (0.0, 0.0, 0.0)
-    quaternion_xyzw: Vec4 = (0.0, 0.0, 0.0, 1.0)
+    position: Vec3 | None = None
+    """Required when ``tracked``: a tracked hand without a pose is an invalid frame."""
+    quaternion_xyzw: Vec4 | None = None
     trigger: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.0
     grip: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)] = 0.0
     buttons: Buttons = Buttons()
@@ -83,6 +84,12 @@ class Hand(_Msg):
         Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)],
         Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)],
     ] = (0.0, 0.0)
+
+    @model_validator(mode="after")
+    def _pose_when_tracked(self) -> Hand:
+        if self.tracked and (self.position is None or self.quaternion_xyzw is None):
+            raise ValueError("a tracked hand needs position and quaternion_xyzw")
+        return self
 
 
 class Hello(_Msg):

@@ -73,6 +73,17 @@ class ArrowFeed(abc.ABC):
         """The arm's measured gripper (for the display re-zero); optional."""
 
 
+def deliver_tracked(name: str, publish: Publish, callbacks: list[Callable[[MarkerFrame], None]],
+                    frame: MarkerFrame, arrows: ArrowField) -> None:
+    """Publish a frame tracked elsewhere (a worker process) and run the frame callbacks."""
+    publish(ArrowSample(frame.time_ns, frame.index, arrows, frame.marker_count))
+    for cb in callbacks:
+        try:
+            cb(frame)
+        except Exception:
+            log.exception("sensor %s: frame callback failed", name)
+
+
 class TactileFeed(ArrowFeed):
     """A :class:`tactar.tactile.pipeline.TactilePipeline` as an arrow feed.
 
@@ -162,12 +173,20 @@ class CameraFeed:
         return buf.tobytes()
 
     def _run(self, publish: Callable[[int, int, bytes], None]) -> None:
-        period_s = 1.0 / self.rate_hz
+        """Open, read and close the source on this one thread (a simulated camera's GL
+        context, like many camera drivers, belongs to the thread that uses it)."""
         try:
             self.source.open()
         except Exception as exc:  # a camera that cannot open must not stop the server
             log.error("camera %s did not open: %s", self.name, exc)
             return
+        try:
+            self._loop(publish)
+        finally:
+            self._close_source()
+
+    def _loop(self, publish: Callable[[int, int, bytes], None]) -> None:
+        period_s = 1.0 / self.rate_hz
         next_t = time.monotonic()
         slack_s = 0.3 * period_s  # a frame a little early still counts for its slot
         while not self._stop.is_set():
@@ -204,7 +223,13 @@ class CameraFeed:
     def close(self) -> None:
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=2.0)
+            self._thread.join(timeout=5.0)
+            if self._thread.is_alive():
+                log.warning("camera %s thread did not stop in 5 s", self.name)
+        else:
+            self._close_source()
+
+    def _close_source(self) -> None:
         try:
             self.source.close()
         except Exception as exc:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import logging
+import re
 import socket
 import threading
 import time
@@ -19,15 +22,20 @@ from tactar.server._rig import Rig
 from tactar.server._settings import ServeSettings
 from tactar.server._tls import CertificatePaths, ensure_certificate
 
+log = logging.getLogger("tactar.server")
 
-def _websocket_protocol() -> type | str:
-    """uvicorn's WebSocket protocol, made safe to shut down mid close-handshake.
 
-    A client that stopped reading and then sent its close frame leaves the connection
-    half-closed (our reply is stuck behind unsent frames); uvicorn's shutdown then tries to
-    send a second close frame and raises ``InvalidState`` out of ``Server.run``. Here that
-    connection is dropped at once: it was closing anyway, and waiting for its unsent frames
-    would hold the shutdown for the whole graceful timeout.
+def _websocket_protocol(client_stall_s: float) -> type | str:
+    """uvicorn's WebSocket protocol, made to let go of clients that stopped reading.
+
+    * A client whose socket accepted nothing for ``client_stall_s`` (the transport stayed
+      paused above its high-water mark) is aborted: its buffers are freed at once, without
+      the close handshake it would never read.
+    * On a keepalive ping timeout the connection is aborted too (uvicorn's close would wait
+      forever to flush data the peer does not read).
+    * A client that stopped reading and then sent its close frame leaves the connection
+      half-closed; uvicorn's shutdown then raises ``InvalidState`` out of ``Server.run``.
+      Such a connection is dropped at once.
     """
     try:
         from uvicorn.protocols.websockets.websockets_sansio_impl import (
@@ -37,18 +45,82 @@ def _websocket_protocol() -> type | str:
     except ImportError:  # an older uvicorn: its own implementation
         return "auto"
 
-    class ClosingSafeProtocol(WebSocketsSansIOProtocol):
+    class StallSafeProtocol(WebSocketsSansIOProtocol):
+        _stall_timer: asyncio.TimerHandle | None = None
+
+        def pause_writing(self) -> None:
+            super().pause_writing()
+            if self._stall_timer is None:
+                self._stall_timer = self.loop.call_later(client_stall_s, self._drop_stalled)
+
+        def resume_writing(self) -> None:
+            super().resume_writing()
+            self._cancel_stall_timer()
+
+        def _cancel_stall_timer(self) -> None:
+            if self._stall_timer is not None:
+                self._stall_timer.cancel()
+                self._stall_timer = None
+
+        def _drop_stalled(self) -> None:
+            self._stall_timer = None
+            log.warning("dropping a client that read nothing for %.1f s (%s)",
+                        client_stall_s, self.client)
+            self.transport.abort()
+
+        def keepalive_timeout(self) -> None:
+            super().keepalive_timeout()
+            self.transport.abort()
+
+        def connection_lost(self, exc: Exception | None) -> None:
+            self._cancel_stall_timer()
+            super().connection_lost(exc)
+
         def shutdown(self) -> None:
             try:
                 super().shutdown()
             except InvalidState:
                 self.transport.abort()  # what is left unsent is for a client that left
 
-    return ClosingSafeProtocol
+    return StallSafeProtocol
+
+
+class RedactTokens(logging.Filter):
+    """Removes the session token from log lines (uvicorn logs every WebSocket URL)."""
+
+    _PATTERN = re.compile(r"(token=)[^&\s\"']+")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.args:
+            record.args = tuple(
+                self._PATTERN.sub(r"\1<redacted>", a) if isinstance(a, str) else a
+                for a in (record.args if isinstance(record.args, tuple) else (record.args,))
+            )
+        if isinstance(record.msg, str) and "token=" in record.msg:
+            record.msg = self._PATTERN.sub(r"\1<redacted>", record.msg)
+        return True
+
+
+def redact_tokens_in_logs() -> None:
+    """Install :class:`RedactTokens` on uvicorn's loggers and their handlers (idempotent)."""
+    for name in ("uvicorn", "uvicorn.error", "uvicorn.access", "tactar"):
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, RedactTokens) for f in logger.filters):
+            logger.addFilter(RedactTokens())
+        for handler in logger.handlers:
+            if not any(isinstance(f, RedactTokens) for f in handler.filters):
+                handler.addFilter(RedactTokens())
 
 
 def _uvicorn_config(app: FastAPI, settings: ServeSettings, cert: CertificatePaths | None,
                     ) -> uvicorn.Config:
+    config = _make_uvicorn_config(app, settings, cert)
+    redact_tokens_in_logs()  # after uvicorn configured its loggers
+    return config
+
+
+def _make_uvicorn_config(app: FastAPI, settings: ServeSettings, cert: CertificatePaths | None,
+                         ) -> uvicorn.Config:
     return uvicorn.Config(
         app,
         host=settings.host,
@@ -56,7 +128,7 @@ def _uvicorn_config(app: FastAPI, settings: ServeSettings, cert: CertificatePath
         log_level=settings.log_level,
         ssl_certfile=str(cert.cert) if cert else None,
         ssl_keyfile=str(cert.key) if cert else None,
-        ws=_websocket_protocol(),
+        ws=_websocket_protocol(settings.streams.client_stall_s),
         ws_max_size=settings.streams.ws_max_size_bytes,
         ws_per_message_deflate=False,  # compressing JPEGs and float arrays costs, never pays
         ws_ping_interval=5.0,

@@ -15,7 +15,7 @@ from tactar.teleop import TeleopSettings
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class SensorConfig(_Strict):
@@ -34,27 +34,57 @@ class CameraConfig(_Strict):
     source: str
 
 
+_MIB = 1024 * 1024
+
+
 class StreamSettings(_Strict):
     state_hz: float = Field(default=60.0, ge=10.0, le=240.0)
     camera_hz: float = Field(default=15.0, gt=0.0, le=60.0)
     jpeg_quality: int = Field(default=60, ge=5, le=95)
     camera_max_width_px: int = Field(default=640, ge=32, le=4096)
-    sensor_stale_s: float = Field(default=0.5, gt=0.0, description="no frame for this long")
-    max_message_bytes: int = Field(default=16 * 1024, ge=1024, le=1024 * 1024)
-    ws_max_size_bytes: int = Field(default=1024 * 1024, ge=16 * 1024)
-    error_repeat_s: float = Field(default=1.0, ge=0.0)
+    sensor_stale_s: float = Field(default=0.5, ge=0.05, le=60.0,
+                                  description="no frame for this long")
+    max_message_bytes: int = Field(default=16 * 1024, ge=1024, le=_MIB)
+    ws_max_size_bytes: int = Field(default=_MIB, ge=16 * 1024, le=64 * _MIB)
+    error_repeat_s: float = Field(default=1.0, ge=0.0, le=60.0)
     tracking_process: bool = Field(
-        default=True, description="track real tactile sensors in worker processes (no GIL wait)"
+        default=True,
+        description="track tactile sensors in worker processes (no GIL wait): one per real "
+        "sensor, one for all simulated pads",
     )
     socket_send_buffer_bytes: int = Field(
-        default=256 * 1024, ge=16 * 1024, description="kernel send buffer per connection"
+        default=256 * 1024, ge=16 * 1024, le=64 * _MIB,
+        description="kernel send buffer per connection",
+    )
+    uplink_max_hz: float = Field(
+        default=1000.0, ge=50.0, le=100_000.0,
+        description="messages a second a client with the token may send; a faster one is "
+        "slowed down by TCP (its messages wait in its own socket)",
+    )
+    watcher_uplink_max_hz: float = Field(
+        default=50.0, ge=5.0, le=100_000.0,
+        description="the same for a client without the token (it only says hello and pings)",
+    )
+    uplink_burst: int = Field(default=200, ge=10, le=100_000,
+                              description="messages a client may send at once")
+    uplink_queue: int = Field(
+        default=256, ge=16, le=65_536,
+        description="messages of one client waiting for the control thread; beyond: dropped",
+    )
+    control_stall_s: float = Field(
+        default=0.5, ge=0.05, le=5.0,
+        description="the watchdog holds the arms when the control loop is silent this long",
+    )
+    client_stall_s: float = Field(
+        default=5.0, ge=0.5, le=60.0,
+        description="a client whose socket accepts nothing for this long is dropped",
     )
 
 
 class ServeSettings(_Strict):
     """Everything ``tactar serve`` needs. Paths are relative to the working directory."""
 
-    host: str = "0.0.0.0"
+    host: str = Field(default="0.0.0.0", min_length=1, max_length=255)
     port: int = Field(default=8443, ge=0, le=65535)
     tls: bool = True
     token: str | None = Field(default=None, description="None: the stored (or a new) token")
@@ -69,6 +99,11 @@ class ServeSettings(_Strict):
     record_dir: Path = Path("recordings")
     config_dir: Path | None = Field(default=None, description="None: $XDG_CONFIG_HOME/tactar")
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "warning"
+    allowed_origins: list[str] = Field(
+        default_factory=list,
+        description="browser origins besides the page's own that may open the WebSocket "
+        "(e.g. https://my-dashboard:8000); '*' allows any",
+    )
     sensors: list[SensorConfig] = Field(default_factory=list)
     cameras: list[CameraConfig] = Field(default_factory=list)
     streams: StreamSettings = StreamSettings()
@@ -113,9 +148,25 @@ def load_settings(path: str | os.PathLike[str] | None = None, **overrides: objec
     try:
         return ServeSettings.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(x) for x in first["loc"]) or "(top level)"
-        raise ConfigError(f"serve settings: {where}: {first['msg']}") from exc
+        raise ConfigError(f"serve settings: {describe_validation_error(exc)}") from exc
+
+
+def describe_validation_error(exc: ValidationError) -> str:
+    """``key.path: what is wrong (allowed range)`` for the first error, on one line."""
+    first = exc.errors(include_url=False)[0]
+    where = ".".join(str(x) for x in first["loc"]) or "(top level)"
+    message = first["msg"]
+    ctx = first.get("ctx") or {}
+    if first["type"] == "finite_number":
+        message = "must be a finite number (no NaN or infinity)"
+    bounds = [f"{op} {ctx[k]}" for k, op in (("ge", ">="), ("gt", ">"), ("le", "<="),
+                                             ("lt", "<")) if k in ctx]
+    if bounds and not any(b in message for b in ("greater", "less")):
+        message += f" (allowed: {' and '.join(bounds)})"
+    got = first.get("input")
+    if not isinstance(got, dict | list) and got is not None:
+        message += f"; got {got!r}"
+    return f"{where}: {message}"
 
 
 def session_token(settings: ServeSettings) -> str:

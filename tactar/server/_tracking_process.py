@@ -20,7 +20,7 @@ from collections.abc import Callable
 from typing import Any
 
 from tactar.camera import FrameSource
-from tactar.server._rig import ArrowFeed, ArrowSample, Publish
+from tactar.server._rig import ArrowFeed, Publish, deliver_tracked
 from tactar.tactile._profile import SensorProfile
 from tactar.tactile._types import MarkerFrame
 
@@ -121,12 +121,7 @@ class ProcessTactileFeed(ArrowFeed):
             if kind != "frame":
                 continue
             self.frames += 1
-            publish(ArrowSample(frame.time_ns, frame.index, arrows, frame.marker_count))
-            for cb in self._callbacks:
-                try:
-                    cb(frame)
-                except Exception:
-                    log.exception("sensor %s: frame callback failed", self.name)
+            deliver_tracked(self.name, publish, self._callbacks, frame, arrows)
 
     def _send(self, *msg: object) -> None:
         conn = self._conn

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from tactar.bench._util import process_cpu_seconds
 from tactar.camera import Frame, FrameSource
 
 _NS = 1_000_000_000
@@ -162,15 +163,6 @@ def _server_process(conn: Any, opts: dict[str, Any]) -> None:
     with ServerThread(settings, rig=rig) as srv:
         conn.send({"port": srv.port, "token": srv.token, "pid": os.getpid()})
         conn.recv()  # until told to stop
-
-
-def _cpu_seconds(pid: int) -> float:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return float("nan")
 
 
 # ------------------------------------------------------------------- load side
@@ -326,10 +318,10 @@ async def _load(port: int, token: str, pid: int, opts: dict[str, Any]) -> dict[s
     tasks += [asyncio.create_task(controller()), asyncio.create_task(monitor())]
     await asyncio.sleep(warmup)
     measuring["on"] = True
-    cpu0, wall0, own0 = _cpu_seconds(pid), time.monotonic(), time.process_time()
+    cpu0, wall0, own0 = process_cpu_seconds(pid), time.monotonic(), time.process_time()
     await asyncio.sleep(duration)
     measuring["on"] = False
-    cpu1, wall1, own1 = _cpu_seconds(pid), time.monotonic(), time.process_time()
+    cpu1, wall1, own1 = process_cpu_seconds(pid), time.monotonic(), time.process_time()
     stop.set()
     await asyncio.sleep(0.3)
     for t in tasks:

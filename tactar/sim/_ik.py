@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from tactar.geometry import vector_norm
 from tactar.sim import _panda
 
 Array = NDArray[np.float64]
@@ -33,7 +34,7 @@ def rotation_error(R_target: Array, R: Array) -> Array:
     if s < 1e-9:  # 180 degrees: axis from the symmetric part
         M = (R_err + np.eye(3)) / 2.0
         axis = M[:, int(np.argmax(np.diag(M)))]
-        return angle * axis / np.linalg.norm(axis)
+        return angle * axis / vector_norm(axis)
     return angle * axis / s
 
 

@@ -62,6 +62,23 @@ class _Arm:
     grip_ctrl: float = 2 * _panda.FINGER_MAX_M
     wrench: Array = field(default_factory=lambda: np.zeros(6))
     payload: set[int] = field(default_factory=set)
+    hold_pending: bool = False
+    """A hold was asked for; the next control tick latches the joints where they are."""
+    measured: _Measured | None = None
+    """The newest measurement, published by every tick (read without the physics lock)."""
+
+
+@dataclass(frozen=True)
+class _Measured:
+    """What the sensors of one arm read at the end of a control tick."""
+
+    time_ns: int
+    T_world_tcp: Transform
+    gripper_width_m: float
+    gripper_force_n: float
+    wrench_tcp: Array
+    joints: Array
+    """Arm joints then fingers, as :meth:`SimRobot.joint_state` names them."""
 
 
 class SimRobot(Robot):
@@ -77,6 +94,12 @@ class SimRobot(Robot):
     Physics runs at 500 Hz; the controller (target safety, setpoint rate limits,
     differential IK, joint position commands) at ``control_hz``. Times in :class:`ArmState`
     are simulated time in ns.
+
+    Commands and state never wait for the physics: ``set_tcp_target``, ``set_gripper`` and
+    ``hold`` only exchange values under a small command lock (the next control tick applies
+    them), and while the real-time thread runs ``get_state`` and ``joint_state`` return
+    what the last tick measured. ``lock`` guards ``model`` / ``data`` for whoever touches
+    them directly (tasks, sensors, scripts).
 
     Args:
         scene: what to simulate (default: one arm "main" on a table).
@@ -108,13 +131,13 @@ class SimRobot(Robot):
         self.substeps = max(1, round(1.0 / (control_hz * PHYSICS_DT_S)))
         self.control_dt_s = self.substeps * PHYSICS_DT_S
         self.lock = threading.RLock()
+        self._cmd_lock = threading.Lock()  # never held while taking self.lock
         self._rng = np.random.default_rng(seed)
         self._wrench_noise_n = wrench_noise_n
         self._arms = {
             m.name: self._make_arm(m.name, np.asarray(m.base_pos)) for m in self.scene.arms
         }
         self._callbacks: list[TickCallback] = []
-        self._thread_exit_callbacks: list[Callable[[], None]] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._connected = False
@@ -174,6 +197,7 @@ class SimRobot(Robot):
             mujoco.mj_forward(self.model, self.data)
             for arm in self._arms.values():
                 self._hold(arm)
+                arm.measured = self._measure(arm)
 
     def add_tick_callback(self, callback: TickCallback) -> None:
         """Call ``callback(robot)`` after every control tick (under the robot lock)."""
@@ -206,31 +230,38 @@ class SimRobot(Robot):
         self._connected = False
         self._closed = True
 
+    def _measurement(self, a: _Arm) -> _Measured:
+        """The last tick's measurement in real time, a fresh one otherwise."""
+        measured = a.measured
+        if self.running and measured is not None:
+            return measured
+        with self.lock:
+            return self._measure(a)
+
     def get_state(self, arm: str) -> ArmState:
         a = self._arm(arm)
-        with self.lock:
-            d = self.data
-            T = self._measured_tcp(a)
-            width = float(np.sum(d.qpos[a.finger_qpos]))
-            force = float(abs(d.actuator_force[a.grip_act]))
-            wrench = a.wrench.copy()
-            if self._wrench_noise_n > 0:
-                scale = np.array([1, 1, 1, 0.1, 0.1, 0.1]) * self._wrench_noise_n
-                wrench = wrench + self._rng.normal(0.0, 1.0, 6) * scale
-            return ArmState(
-                time_ns=self.time_ns,
-                T_world_tcp=T,
-                wrench_tcp=wrench,
-                gripper_width_m=width,
-                gripper_force_n=force,
-                T_world_target=a.target,
-                holding=a.holding,
-            )
+        m = self._measurement(a)
+        wrench = m.wrench_tcp.copy()
+        if self._wrench_noise_n > 0:
+            scale = np.array([1, 1, 1, 0.1, 0.1, 0.1]) * self._wrench_noise_n
+            wrench = wrench + self._rng.normal(0.0, 1.0, 6) * scale
+        with self._cmd_lock:
+            target, holding = a.target, a.holding
+        return ArmState(
+            time_ns=m.time_ns,
+            T_world_tcp=m.T_world_tcp,
+            wrench_tcp=wrench,
+            gripper_width_m=m.gripper_width_m,
+            gripper_force_n=m.gripper_force_n,
+            T_world_target=target,
+            holding=holding,
+        )
 
     def set_tcp_target(self, arm: str, T_world_target: Transform) -> Transform | None:
         a = self._arm(arm)
-        with self.lock:
-            reference = self._measured_tcp(a) if a.holding or a.target is None else a.target
+        measured_tcp = self._measurement(a).T_world_tcp
+        with self._cmd_lock:
+            reference = measured_tcp if a.holding or a.target is None else a.target
             accepted = filter_target(
                 T_world_target,
                 reference=reference,
@@ -241,11 +272,12 @@ class SimRobot(Robot):
             )
             if accepted is None:
                 if not a.holding:  # latch the hold pose once; a stream of rejects keeps it
-                    self._hold(a)
+                    self._request_hold(a)
                 return None
             a.target = accepted
             a.target_rot = quat_to_matrix(accepted.quat_wxyz)
             a.holding = False
+            a.hold_pending = False
             return accepted
 
     def set_gripper(self, arm: str, command: GripperCommand) -> None:
@@ -255,13 +287,16 @@ class SimRobot(Robot):
         if not (np.isfinite(width) and np.isfinite(force)):
             log.warning("arm %s: non-finite gripper command ignored", a.name)
             return
-        with self.lock:
+        with self._cmd_lock:
             a.grip_width_cmd = float(np.clip(width, 0.0, 2 * _panda.FINGER_MAX_M))
             self._model_set_force_limit(a, float(np.clip(force, 1.0, 70.0)))
 
     def hold(self, arm: str) -> None:
-        with self.lock:
-            self._hold(self._arm(arm))
+        """Stop at once: no target from now on; the next control tick (<= 8 ms) latches
+        the joint commands where the joints are."""
+        a = self._arm(arm)
+        with self._cmd_lock:
+            self._request_hold(a)
 
     # ------------------------------------------------------------------ simulation
     @property
@@ -309,20 +344,7 @@ class SimRobot(Robot):
     def running(self) -> bool:
         return self._thread is not None
 
-    def add_thread_exit_callback(self, callback: Callable[[], None]) -> None:
-        """Call ``callback()`` on the real-time thread just before it ends (to free
-        resources bound to that thread, such as a camera's OpenGL context)."""
-        self._thread_exit_callbacks.append(callback)
-
     def _run(self) -> None:
-        try:
-            self._run_loop()
-        finally:
-            callbacks, self._thread_exit_callbacks = self._thread_exit_callbacks, []
-            for cb in callbacks:
-                cb()
-
-    def _run_loop(self) -> None:
         t_wall0 = time.perf_counter()
         t_sim0 = self.data.time
         while not self._stop.is_set():
@@ -360,8 +382,7 @@ class SimRobot(Robot):
         adr = np.concatenate([a.ik.qpos_adr, a.finger_qpos])
         joint_ids = np.searchsorted(self.model.jnt_qposadr, adr)  # hinge/slide: one qpos each
         names = tuple(self.model.joint(int(j)).name for j in joint_ids)
-        with self.lock:
-            return names, self.data.qpos[adr].copy()
+        return names, self._measurement(a).joints.copy()
 
     def joint_velocities(self, arm: str) -> Array:
         """(7,) measured joint velocities (rad/s)."""
@@ -373,10 +394,34 @@ class SimRobot(Robot):
         mujoco.mju_mat2Quat(quat, d.site_xmat[a.tcp_site])
         return Transform(position=d.site_xpos[a.tcp_site].copy(), quat_wxyz=quat)
 
-    def _hold(self, a: _Arm) -> None:
+    def _measure(self, a: _Arm) -> _Measured:
+        """Read one arm's sensors from ``data`` (hold ``lock``)."""
         d = self.data
+        return _Measured(
+            time_ns=self.time_ns,
+            T_world_tcp=self._measured_tcp(a),
+            gripper_width_m=float(np.sum(d.qpos[a.finger_qpos])),
+            gripper_force_n=float(abs(d.actuator_force[a.grip_act])),
+            wrench_tcp=a.wrench.copy(),
+            joints=d.qpos[np.concatenate([a.ik.qpos_adr, a.finger_qpos])].copy(),
+        )
+
+    def _request_hold(self, a: _Arm) -> None:
+        """Drop the target now (hold ``_cmd_lock``); the next tick latches the joints."""
         a.target = None
         a.holding = True
+        a.hold_pending = True
+
+    def _hold(self, a: _Arm) -> None:
+        """Hold at once (hold ``lock``; no tick may run concurrently)."""
+        with self._cmd_lock:
+            a.target = None
+            a.holding = True
+            a.hold_pending = False
+        self._latch_joints(a)
+
+    def _latch_joints(self, a: _Arm) -> None:
+        d = self.data
         a.q_cmd = d.qpos[a.ik.qpos_adr].copy()
         a.sp_pos, a.sp_rot = a.ik.fk(a.q_cmd)
         a.sp_vel = np.zeros(3)
@@ -384,15 +429,13 @@ class SimRobot(Robot):
     def _model_set_force_limit(self, a: _Arm, force_n: float) -> None:
         self.model.actuator_forcerange[a.grip_act] = (-force_n, force_n)
 
-    def _advance_setpoint(self, a: _Arm) -> None:
-        if a.target is None:
-            return
+    def _advance_setpoint(self, a: _Arm, target: Transform, target_rot: Array) -> None:
         # First-order smoothing (targets arrive at 10-60 Hz; the setpoint moves every tick),
         # then the Cartesian speed limits.
         dt = self.control_dt_s
         lim = self.limits
         alpha = min(1.0, dt / self.target_smoothing_s) if self.target_smoothing_s > 0 else 1.0
-        d = a.target.position - a.sp_pos
+        d = target.position - a.sp_pos
         dist = _norm(d)
         # speed: smoothing, the speed cap, and braking in time (v <= sqrt(2 a d))
         speed = min(alpha * dist / dt, lim.max_speed_m_s, np.sqrt(2.0 * lim.max_accel_m_s2 * dist))
@@ -404,10 +447,10 @@ class SimRobot(Robot):
         a.sp_vel = a.sp_vel + dv
         step = a.sp_vel * dt
         if _norm(step) >= dist:  # never overshoot the target
-            a.sp_pos, a.sp_vel = a.target.position.copy(), np.zeros(3)
+            a.sp_pos, a.sp_vel = target.position.copy(), np.zeros(3)
         else:
             a.sp_pos = a.sp_pos + step
-        R_t = a.target_rot
+        R_t = target_rot
         rv = alpha * rotation_error(R_t, a.sp_rot)
         ang = _norm(rv)
         if ang < 1e-12:
@@ -420,14 +463,21 @@ class SimRobot(Robot):
     def _tick(self) -> None:
         m, d = self.model, self.data
         dt = self.control_dt_s
-        for a in self._arms.values():
-            if a.target is None:  # holding: the joint targets stay where they are
+        with self._cmd_lock:  # this tick's commands, taken in one go
+            commands = [(a, a.target, a.target_rot, a.grip_width_cmd, a.hold_pending)
+                        for a in self._arms.values()]
+            for a in self._arms.values():
+                a.hold_pending = False
+        for a, target, target_rot, grip_width_cmd, hold_pending in commands:
+            if hold_pending:
+                self._latch_joints(a)
+            step = GRIPPER_SPEED_M_S * dt
+            if target is None:  # holding: the joint targets stay where they are
                 d.ctrl[a.joint_act] = a.q_cmd
-                step = GRIPPER_SPEED_M_S * dt
-                a.grip_ctrl += float(np.clip(a.grip_width_cmd - a.grip_ctrl, -step, step))
+                a.grip_ctrl += float(np.clip(grip_width_cmd - a.grip_ctrl, -step, step))
                 d.ctrl[a.grip_act] = a.grip_ctrl
                 continue
-            self._advance_setpoint(a)
+            self._advance_setpoint(a, target, target_rot)
             q_meas = d.qpos[a.ik.qpos_adr]
             q_new = a.ik.step(
                 a.q_cmd,
@@ -441,8 +491,7 @@ class SimRobot(Robot):
             qd_ff = (q_new - a.q_cmd) / dt
             a.q_cmd = q_new
             d.ctrl[a.joint_act] = q_new + self._kv_over_kp * qd_ff
-            step = GRIPPER_SPEED_M_S * dt
-            a.grip_ctrl += float(np.clip(a.grip_width_cmd - a.grip_ctrl, -step, step))
+            a.grip_ctrl += float(np.clip(grip_width_cmd - a.grip_ctrl, -step, step))
             d.ctrl[a.grip_act] = a.grip_ctrl
         qpos, qvel, t = d.qpos.copy(), d.qvel.copy(), d.time
         bad_before = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
@@ -456,6 +505,7 @@ class SimRobot(Robot):
             pos = d.site_xpos[a.tcp_site]
             R = d.site_xmat[a.tcp_site].reshape(3, 3)
             a.wrench = contact_wrench(m, d, a.ee_bodies | a.payload, a.arm_bodies, pos, R)
+            a.measured = self._measure(a)
         for cb in self._callbacks:
             cb(self)
 

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tactar.geometry import Transform, quat_angle
+from tactar.geometry import Transform, quat_angle, vector_norm
 
 log = logging.getLogger("tactar.sim")
 
@@ -57,7 +57,7 @@ class Workspace:
     def clamp(self, p: np.ndarray) -> np.ndarray:
         q = np.clip(p, self.lo, self.hi)
         r = q - self.shoulder
-        n = float(np.linalg.norm(r))
+        n = vector_norm(r)
         if n > self.reach_m:
             q = self.shoulder + r * (self.reach_m / n)
             q = np.clip(q, self.lo, self.hi)
@@ -77,7 +77,7 @@ class SafetyLimits:
 
 
 def is_finite_pose(T: Transform) -> bool:
-    return bool(np.all(np.isfinite(T.position)) and np.all(np.isfinite(T.quat_wxyz)))
+    return bool(np.isfinite(T.position).all() and np.isfinite(T.quat_wxyz).all())
 
 
 def filter_target(
@@ -93,11 +93,11 @@ def filter_target(
 
     ``reference`` is the last accepted target, or the measured TCP while holding.
     """
-    if not is_finite_pose(T) or np.linalg.norm(T.quat_wxyz) < 0.5:
+    if not is_finite_pose(T) or vector_norm(T.quat_wxyz) < 0.5:
         warner.warn(arm, "nonfinite", "arm %s: non-finite target rejected; holding", arm)
         return None
     p = workspace.clamp(T.position)
-    if not np.allclose(p, T.position, atol=1e-9):
+    if float(np.abs(p - T.position).max()) > 1e-9:
         warner.warn(
             arm,
             "clamp",
@@ -107,7 +107,7 @@ def filter_target(
             np.round(p, 3).tolist(),
         )
         T = Transform(position=p, quat_wxyz=T.quat_wxyz)
-    jump_m = float(np.linalg.norm(T.position - reference.position))
+    jump_m = vector_norm(T.position - reference.position)
     jump_rad = float(quat_angle(T.quat_wxyz, reference.quat_wxyz))
     if jump_m > limits.max_jump_m or jump_rad > limits.max_jump_rad:
         warner.warn(

@@ -26,7 +26,9 @@ Contact model (all per pad, from every MuJoCo contact between the pad geom and a
 
 from __future__ import annotations
 
+import dataclasses
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -35,6 +37,7 @@ from numpy.typing import NDArray
 
 from tactar.camera import Frame, FrameSource
 from tactar.errors import SourceDisconnected
+from tactar.geometry import vector_norm
 from tactar.sim._robot import SimRobot
 from tactar.tactile._profile import SensorProfile, load_profile
 from tactar.tactile.synth import Contact, MarkerFieldModel, TactileImageRenderer, reference_grid
@@ -179,8 +182,11 @@ class SimTactileSensor:
         self.stiffness = GEL_STIFFNESS.get(self.profile.name, GelStiffness())
         self.model = MarkerFieldModel(self.profile)
         opts = {"blur_sigma_px": 1.0, "noise_sigma": 7.0 / 255.0, "uneven_lighting": 0.3}
+        self.image_options: dict[str, float | int] = {"seed": seed, **(opts if degraded else {})}
+        """How this pad's images are drawn (:class:`TactileImageRenderer` keywords): a
+        renderer made with them elsewhere (another process) draws the same images."""
         self.renderer = (
-            TactileImageRenderer(self.profile, seed=seed, **(opts if degraded else {}))
+            TactileImageRenderer(self.profile, **self.image_options)  # type: ignore[arg-type]
             if render_images
             else None
         )
@@ -196,6 +202,12 @@ class SimTactileSensor:
         self.latest: TactileSample | None = None
         self._cond = threading.Condition()
         self._attached = False
+        self._listeners: list[Callable[[TactileSample], None]] = []
+
+    def add_sample_listener(self, listener: Callable[[TactileSample], None]) -> None:
+        """Also call ``listener(sample)`` with every new sample, on the simulation thread
+        and under the robot lock: hand the sample on, do not work there."""
+        self._listeners.append(listener)
 
     @property
     def frame_count(self) -> int:
@@ -220,10 +232,13 @@ class SimTactileSensor:
         self._next_ns += self._period_ns
         if self._next_ns <= now:
             self._next_ns = now + self._period_ns
-        sample = self.sample()
+        # in real time the image is drawn by its reader, outside the robot lock
+        sample = self.sample(render=not robot.running)
         with self._cond:
             self.latest = sample
             self._cond.notify_all()
+        for listener in self._listeners:
+            listener(sample)
 
     # ------------------------------------------------------------------ model
     def gel_contacts(self) -> tuple[list[Contact], float]:
@@ -264,7 +279,7 @@ class SimTactileSensor:
         k = self.stiffness
         depth = min(MAX_DEPTH_MM, total_n / k.normal_n_per_mm)
         shear = ft_a.sum(axis=0) / k.shear_n_per_mm
-        norm = float(np.linalg.norm(shear))
+        norm = vector_norm(shear)
         if norm > MAX_SHEAR_MM:
             shear *= MAX_SHEAR_MM / norm
         twist = torque / k.twist_nm_per_rad
@@ -306,34 +321,43 @@ class SimTactileSensor:
         g = np.exp(-0.5 * np.sum(r * r, axis=1) / m.sigma_dilate_mm**2)
         return (m.dilation_gain * p.region_depth_mm) * r * g[:, None] / m.mm_per_px
 
-    def sample(self) -> TactileSample:
-        """Compute (and render) a frame from the current contacts, now."""
+    def sample(self, *, render: bool = True) -> TactileSample:
+        """Compute a frame from the current contacts, now (call with the robot lock held);
+        ``render=False`` leaves the image to :meth:`render_image` (any thread, later)."""
         patches, force = self._patches()
         ref = self.reference_px
-        image = None
         if patches is None:
             positions = ref.copy()
-            scale = None
         else:
-            kw = patches.as_kwargs()
             positions = (
-                ref + self.model.displacement_px_arrays(ref, **kw) + self._dilation_px(patches)
+                ref
+                + self.model.displacement_px_arrays(ref, **patches.as_kwargs())
+                + self._dilation_px(patches)
             )
-            stretch = self.renderer is not None and self.stretch_dots
-            scale = self.model.radius_scale_arrays(ref, **kw) if stretch else None
-        if self.renderer is not None:
-            image = self.renderer.render(positions, radius_scale=scale)
         s = TactileSample(
             time_ns=self.robot.time_ns,
             index=self._count,
             reference_px=ref,
             positions_px=positions,
             patches=patches,
-            image=image,
+            image=None,
             normal_force_n=force,
         )
         self._count += 1
+        if render and self.renderer is not None:
+            s = dataclasses.replace(s, image=self.render_image(s))
         return s
+
+    def render_image(self, sample: TactileSample) -> NDArray[np.uint8]:
+        """The marker image of ``sample`` (needs no lock: it reads only the sample).
+        Not thread-safe on one sensor: one thread draws its images."""
+        if self.renderer is None:
+            raise ValueError("this sensor renders no images; create it with render_images=True")
+        scale = None
+        if self.stretch_dots and sample.patches is not None:
+            scale = self.model.radius_scale_arrays(sample.reference_px,
+                                                   **sample.patches.as_kwargs())
+        return self.renderer.render(sample.positions_px, radius_scale=scale)
 
     def source(self, *, timeout_s: float = 1.0) -> SimTactileSource:
         """These frames as a :class:`tactar.camera.FrameSource` (images for the tracker)."""
@@ -377,9 +401,10 @@ class SimTactileSource(FrameSource):
                         s.latest = s.sample()
                     fresh = True
             sample = s.latest
-        if not fresh or sample is None or sample.image is None:
+        if not fresh or sample is None:
             raise SourceDisconnected(
                 f"simulated sensor {self.name} produced no frame for {self._timeout_s:g} s"
             )
         self._returned = sample.index
-        return Frame(image=sample.image, time_ns=sample.time_ns, index=sample.index)
+        image = sample.image if sample.image is not None else s.render_image(sample)
+        return Frame(image=image, time_ns=sample.time_ns, index=sample.index)

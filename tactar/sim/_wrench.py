@@ -13,6 +13,8 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
+from tactar.geometry import cross3
+
 Array = NDArray[np.float64]
 
 
@@ -69,7 +71,7 @@ def contact_wrench(
         sign = -1.0 if in1[i] else 1.0  # ee is geom1: it feels the opposite of geom2
         f = sign * (f6[:3] @ frame)
         f_world += f
-        t_world += np.cross(pos[i] - tcp_pos, f) + sign * (f6[3:] @ frame)
+        t_world += cross3(pos[i] - tcp_pos, f) + sign * (f6[3:] @ frame)
     out[:3] = tcp_R.T @ f_world
     out[3:] = tcp_R.T @ t_world
     return out

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike
 
 from tactar.errors import ConfigError
 from tactar.geometry import R_ROBOT_FROM_XR, Transform, xr_pose_to_robot
+from tactar.teleop._config import MAX_REACH_M
 
 CALIBRATION_FILE = "xr_world.json"
 _FILE_SCHEMA = 1
@@ -40,6 +41,23 @@ def default_calibration(xr_origin_in_world_m: ArrayLike) -> XRCalibration:
     return XRCalibration(T_world_xr.inverse(), is_default=True)
 
 
+def check_calibration(position_m: ArrayLike, quat: ArrayLike) -> None:
+    """Raise ValueError unless the robot world frame is a plausible pose in local-floor:
+    finite, within :data:`MAX_REACH_M` of the floor origin, with a unit quaternion."""
+    p = np.asarray(position_m, dtype=np.float64)
+    q = np.asarray(quat, dtype=np.float64)
+    if p.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(p))
+                                                  and np.all(np.isfinite(q))):
+        raise ValueError("needs a finite position [x, y, z] and quaternion")
+    distance = float(np.linalg.norm(p))
+    if distance > MAX_REACH_M:
+        raise ValueError(f"the robot frame would be {distance:.3g} m from the floor origin "
+                         f"(at most {MAX_REACH_M:g} m)")
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > 0.01:
+        raise ValueError(f"the quaternion must have norm 1 (it has {norm:.3g})")
+
+
 class XRCalibration:
     """Maps controller poses into the robot world and TCP poses back into local-floor."""
 
@@ -47,6 +65,7 @@ class XRCalibration:
         self.set(T_xr_world, is_default=is_default)
 
     def set(self, T_xr_world: Transform, *, is_default: bool = False) -> None:
+        check_calibration(T_xr_world.position, T_xr_world.quat_wxyz)
         self.T_xr_world = T_xr_world
         self.T_world_xr = T_xr_world.inverse()
         self._T_cal = self.T_world_xr @ _T_NOMINAL_XR.inverse()
@@ -74,10 +93,13 @@ def load_calibration(
         return default_calibration(xr_origin_in_world_m)
     try:
         data = json.loads(path.read_text())
-        if data.get("schema") != _FILE_SCHEMA:
-            raise ValueError(f"schema {data.get('schema')!r}, expected {_FILE_SCHEMA}")
-        T = Transform.from_dict(data["T_xr_world"])
-    except (ValueError, KeyError, TypeError) as exc:
+        if not isinstance(data, dict) or data.get("schema") != _FILE_SCHEMA:
+            got = data.get("schema") if isinstance(data, dict) else type(data).__name__
+            raise ValueError(f"schema {got!r}, expected {_FILE_SCHEMA}")
+        raw = data["T_xr_world"]
+        check_calibration(raw["position"], raw["quaternion_wxyz"])
+        T = Transform.from_dict(raw)
+    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as exc:
         raise ConfigError(
             f"calibration file {path} is unreadable ({exc}); delete it to start from the "
             "default calibration and calibrate again on the page"

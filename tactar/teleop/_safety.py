@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tactar.geometry import Transform, quat_angle, quat_normalize, quat_slerp
+from tactar.geometry import Transform, quat_angle, quat_normalize, quat_slerp, vector_norm
 from tactar.teleop._config import ArmTeleopSettings, TeleopSettings
 
 _MAX_DT_S = 0.05
@@ -79,9 +79,9 @@ class SafetyFilter:
         """Filter one target; ``dt_s`` is the time since the previous frame."""
         if self._prev_raw is None or self._prev_cmd is None:
             raise RuntimeError("SafetyFilter.reset() must be called on engage")
-        if not (np.all(np.isfinite(T_raw.position)) and np.all(np.isfinite(T_raw.quat_wxyz))):
+        if not (np.isfinite(T_raw.position).all() and np.isfinite(T_raw.quat_wxyz).all()):
             return FilterResult(None, "non-finite target", rejected=True)
-        jump_m = float(np.linalg.norm(T_raw.position - self._prev_raw.position))
+        jump_m = vector_norm(T_raw.position - self._prev_raw.position)
         jump_rad = float(quat_angle(T_raw.quat_wxyz, self._prev_raw.quat_wxyz))
         if jump_m > self._limits.jump_guard_m or jump_rad > self._limits.jump_guard_rad:
             return FilterResult(
@@ -93,7 +93,7 @@ class SafetyFilter:
         self._prev_raw = T_raw
         reasons = []
         T = self.clamp_workspace(T_raw)
-        if not np.allclose(T.position, T_raw.position):
+        if float(np.abs(T.position - T_raw.position).max()) > 1e-8:
             reasons.append("workspace")
         if float(quat_angle(T.quat_wxyz, T_raw.quat_wxyz)) > 1e-9:
             reasons.append("orientation limit")
@@ -110,7 +110,7 @@ class SafetyFilter:
         max_step_rad = self._limits.max_angular_speed_rad_s * dt
         prev = self._prev_cmd
         delta = T.position - prev.position
-        dist = float(np.linalg.norm(delta))
+        dist = vector_norm(delta)
         position, limited = T.position, False
         if dist > max_step_m:
             position = prev.position + delta * (max_step_m / dist)

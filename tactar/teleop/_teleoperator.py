@@ -182,14 +182,19 @@ class Teleoperator:
         ch.status = ArmStatus(engaged=False, fault=reason)
         self.robot.hold(ch.arm)
 
-    def check_deadman(self, now_ns: int) -> bool:
+    def check_deadman(self, now_ns: int, *, last_uplink_ns: int | None = None) -> bool:
         """Hold and release every engaged arm when no uplink came for the timeout.
 
-        Returns True when it fired.
+        ``last_uplink_ns``: when the newest uplink message *arrived*, if the caller knows
+        one newer than the last frame applied (a frame waiting to be processed is not
+        silence). Returns True when it fired.
         """
         if self._last_uplink_ns is None or not self.any_engaged:
             return False
-        silent_s = (now_ns - self._last_uplink_ns) * 1e-9
+        last = self._last_uplink_ns
+        if last_uplink_ns is not None and last_uplink_ns > last:
+            last = last_uplink_ns
+        silent_s = (now_ns - last) * 1e-9
         if silent_s <= self.settings.deadman_timeout_s:
             return False
         ms = round(self.settings.deadman_timeout_s * 1000)
