@@ -165,6 +165,7 @@ async def _watchers(url: str, t0: float, load: dict[str, Any], n: int) -> list[i
 
 async def _flood(url: str, t0: float, load: dict[str, Any]) -> dict[str, Any]:
     from websockets.asyncio.client import connect
+    from websockets.exceptions import ConnectionClosed
 
     start = t0 + load["warmup_s"] + load["seconds"]
     await asyncio.sleep(max(0.0, start - time.monotonic()))
@@ -183,14 +184,21 @@ async def _flood(url: str, t0: float, load: dict[str, Any]) -> dict[str, Any]:
 
         reader = asyncio.create_task(drain())
         next_t = time.monotonic()
-        while time.monotonic() < end:
-            for _ in range(50):
-                await ws.send(ping)
-                sent += 1
-            next_t += 50 * period
-            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+        closed: dict[str, Any] = {}
+        try:
+            while time.monotonic() < end:
+                for _ in range(50):
+                    await ws.send(ping)
+                    sent += 1
+                next_t += 50 * period
+                await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+        except ConnectionClosed as exc:  # the server disconnects a client that keeps flooding
+            closed = {"closed_after_s": round(time.monotonic() - start, 2),
+                      "close_code": exc.rcvd.code if exc.rcvd else None}
         reader.cancel()
-    return {"sent": sent, "rate_hz": round(sent / load["flood_s"], 1), "pongs": pongs["n"]}
+    elapsed = min(load["flood_s"], time.monotonic() - start)
+    return {"sent": sent, "rate_hz": round(sent / max(elapsed, 1e-3), 1), "pongs": pongs["n"],
+            **closed}
 
 
 def _client_process(role: str, url: str, t0: float, load: dict[str, Any], n: int,

@@ -110,7 +110,10 @@ def register(app: typer.Typer) -> None:
             f"{r['drop_faults']}; engaged {100 * r['engaged_fraction']:.1f}% of states; "
             f"control stalls {r['control_stalls']}; echo round trip p50/p99 "
             f"{r['echo_round_trip_ms'].get('p50')}/{r['echo_round_trip_ms'].get('p99')} ms; "
-            f"flood sent {r['flood'].get('rate_hz')} msg/s; server CPU "
+            f"flood sent {r['flood'].get('rate_hz')} msg/s"
+            + (f" until disconnected (code {r['flood']['close_code']}) after "
+               f"{r['flood']['closed_after_s']} s" if "closed_after_s" in r["flood"] else "")
+            + "; server CPU "
             f"{r['server_cpu_percent']:.0f}% of a core"
         )
         if r["client_errors"]:

@@ -232,10 +232,14 @@ def register(app: typer.Typer) -> None:
         from tactar.record import repair_recording
 
         r = repair_recording(file, out, overwrite=force, remove_source=remove_source)
+        lost = ""
+        if r.stopped_because:
+            lost = f"; lost: {r.stopped_because}"
         typer.echo(
-            f"{r.output}: {r.messages} messages salvaged"
-            + (f", stopped at: {r.stopped_because}" if r.stopped_because else "")
-            + (" (the source was already complete)" if r.already_complete else "")
+            f"{r.output}: {r.messages} messages salvaged{lost}"
+            + (" (the source had a summary: damaged parts were skipped, the rest kept)"
+               if r.already_complete and r.stopped_because else
+               " (the source was already complete)" if r.already_complete else "")
         )
 
     @recordings.command("label")

@@ -524,6 +524,23 @@ def _pcas(streams: set[str], ep: Episode, cfg: ExportConfig) -> dict[str, Any]:
     return out
 
 
+def _check_writable(out: Path) -> None:
+    """Fail before any work when ``out`` cannot be written (a file in the way, no
+    permission, a read-only or missing file system)."""
+    probe = out.with_name(f".{out.name}.probe-{os.getpid()}")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        probe.mkdir()
+        probe.rmdir()
+    except OSError as exc:
+        blocker = next((p for p in out.parents if p.exists()), None)
+        reason = (f"{blocker} is a file, not a folder" if blocker is not None
+                  and not blocker.is_dir() else exc.strerror or str(exc))
+        raise ExportError(
+            f"cannot write the dataset to {out}: {reason}; choose another --out"
+        ) from exc
+
+
 def export_zarr(
     source: str | Path | Sequence[str | Path],
     output: str | Path,
@@ -551,6 +568,7 @@ def export_zarr(
         raise ExportError(f"{out} exists; choose another --out or pass --overwrite")
     if any(out.resolve() == p.resolve() for p in paths):
         raise ExportError("the output must not be one of the episodes")
+    _check_writable(out)
     report = ExportReport(output=out)
 
     def skip(path: Path, reason: str) -> None:
@@ -578,7 +596,6 @@ def export_zarr(
             skip(p, f"missing stream(s) {', '.join(missing)} that other episodes have")
         else:
             good.append(p)
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     from tqdm import tqdm
@@ -607,6 +624,8 @@ def export_zarr(
         report.keys = dict(zout.shapes)
         zout.finish(_attrs(report, cfg))
         _move_into_place(tmp, out, overwrite=cfg.overwrite)
+    except OSError as exc:  # disk full, folder removed while writing
+        raise ExportError(f"could not write {out}: {exc.strerror or exc}") from exc
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     report.seconds = time.perf_counter() - t_start

@@ -1,23 +1,28 @@
-"""Reading episode files, finished or cut short.
+"""Reading episode files, finished or cut short; every read checks the chunk CRCs.
 
-A finished file is read with the seeking reader (summary, indexes). A file cut by a crash
-(``.part``, no footer) or damaged later is read with :class:`mcap.stream_reader.StreamReader`
-up to its last complete, CRC-valid chunk: everything after it is lost, everything before
-it is returned.
+A finished file is read with the seeking reader (summary, indexes), each chunk's CRC
+checked: a damaged byte is an error naming the repair command, never changed data. A
+file cut by a crash (``.part``, no footer) is read with
+:class:`mcap.stream_reader.StreamReader` up to its last complete, CRC-valid chunk. A
+finished file damaged later is salvaged chunk by chunk through its index: the damaged
+chunks are skipped, every intact one before and after them is kept.
 """
 
 from __future__ import annotations
 
+import io
 import json
+import struct
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import McapError
+from mcap.data_stream import ReadDataStream
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from tactar.record._errors import BadRecordingError
 from tactar.record._file import END_META, EPISODE_META
@@ -75,6 +80,31 @@ def check_file(path: Path) -> None:
             raise BadRecordingError(f"{path} is not an MCAP file (bad magic bytes)")
 
 
+def summary_crc_error(path: Path) -> str | None:
+    """Why the summary section fails its CRC (the footer's), or None when it holds or
+    the file has none. Cheap: reads only the summary and the footer."""
+    with open(path, "rb") as fh:
+        fh.seek(0, io.SEEK_END)
+        size = fh.tell()
+        footer_at = size - 8 - 29  # magic (8) after a footer record (1 + 8 + 20)
+        if footer_at < 8:
+            return "too short for a footer"
+        fh.seek(footer_at)
+        raw = fh.read(29)
+        if raw[0] != 0x02:
+            return "no footer record"
+        summary_start, _summary_offset, crc = struct.unpack_from("<QQI", raw, 9)
+        if crc == 0 or summary_start == 0:
+            return None
+        if not 8 <= summary_start <= footer_at:
+            return f"footer points outside the file (summary at byte {summary_start})"
+        fh.seek(summary_start)
+        calculated = zlib.crc32(fh.read(footer_at + 25 - summary_start))
+    if calculated != crc:
+        return f"summary CRC mismatch (expected {crc}, calculated {calculated})"
+    return None
+
+
 def is_complete(path: Path) -> bool:
     """True when the file opens with the seeking reader (footer and summary intact)."""
     try:
@@ -106,10 +136,10 @@ def iter_messages(
             return False
         return topic_filter is None or topic_filter(topic)
 
-    if is_complete(path):
+    if is_complete(path) and summary_crc_error(path) is None:
         result.complete = True
         with open(path, "rb") as fh:
-            reader = SeekingReader(fh, record_size_limit=_RECORD_LIMIT)
+            reader = SeekingReader(fh, validate_crcs=True, record_size_limit=_RECORD_LIMIT)
             try:
                 for meta in reader.iter_metadata():
                     result.metadata[meta.name] = dict(meta.metadata)
@@ -128,14 +158,20 @@ def iter_messages(
                         msg.sequence,
                         msg.data,
                     )
-            except (McapError, ValueError, EOFError) as exc:
+            except Exception as exc:  # CRC mismatch, zstd error, bad record, bad UTF-8
                 raise BadRecordingError(
-                    f"{path}: damaged although its summary is intact ({exc}); salvage what is "
-                    f"readable with `tactar recordings repair {path}`"
+                    f"{path}: damaged although its summary is intact ({describe(exc)}); "
+                    f"salvage what is intact with `tactar recordings repair {path}`"
                 ) from exc
         return
     result.complete = False
+    damaged_index = has_footer(path)
     if not salvage:
+        if damaged_index:
+            raise BadRecordingError(
+                f"{path}: its summary (index) is damaged; `tactar recordings repair {path}` "
+                "rebuilds it from the data chunks"
+            )
         raise BadRecordingError(
             f"{path} was not finalised (the recording process stopped before the end); "
             f"salvage it with `tactar recordings repair {path}`"
@@ -165,8 +201,32 @@ def iter_messages(
             )
 
 
+def describe(exc: BaseException) -> str:
+    """An exception as a short phrase for an error line."""
+    text = str(exc)
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def has_footer(path: Path) -> bool:
+    """The file was finished (it ends with the closing magic) even if its summary is not
+    readable: then the data chunks are intact and only the index is damaged."""
+    with open(path, "rb") as fh:
+        fh.seek(0, io.SEEK_END)
+        if fh.tell() < 16:
+            return False
+        fh.seek(-8, io.SEEK_END)
+        return fh.read(8) == b"\x89MCAP0\r\n"
+
+
 def salvage_records(path: Path, result: ReadResult) -> Iterator[Any]:
-    """Records up to the last complete chunk; ``result.error`` says where reading stopped."""
+    """Every intact record; ``result.error`` says what was lost.
+
+    A finished file is read chunk by chunk through its index (damaged chunks skipped); one
+    without a readable summary up to its last complete chunk.
+    """
+    if is_complete(path) and summary_crc_error(path) is None:
+        yield from _salvage_indexed(path, result)
+        return
     with open(path, "rb") as fh:
         reader = StreamReader(fh, validate_crcs=True, record_size_limit=_RECORD_LIMIT)
         records = reader.records
@@ -176,9 +236,44 @@ def salvage_records(path: Path, result: ReadResult) -> Iterator[Any]:
             except StopIteration:
                 return
             except Exception as exc:  # EndOfFile, CRC mismatch, zstd error, bad opcode
-                result.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                result.error = describe(exc)
+                if has_footer(path):
+                    result.error = (f"damaged summary (index); every data chunk was read "
+                                    f"and CRC-checked up to: {result.error}")
                 return
             yield record
+
+
+def _salvage_indexed(path: Path, result: ReadResult) -> Iterator[Any]:
+    """Schemas, channels and metadata from the summary, then every chunk whose CRC holds."""
+    errors: list[str] = []
+    with open(path, "rb") as fh:
+        reader = SeekingReader(fh, record_size_limit=_RECORD_LIMIT)
+        summary = reader.get_summary()
+        assert summary is not None
+        yield from summary.schemas.values()
+        yield from summary.channels.values()
+        for index in summary.metadata_indexes:
+            try:
+                fh.seek(index.offset, io.SEEK_SET)
+                record = next(StreamReader(fh, skip_magic=True,
+                                           record_size_limit=_RECORD_LIMIT).records)
+                if isinstance(record, Metadata):
+                    dict(record.metadata)  # decodes: a damaged one raises here
+                    yield record
+            except Exception as exc:
+                errors.append(f"metadata at byte {index.offset}: {describe(exc)}")
+        for chunk_index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            try:
+                fh.seek(chunk_index.chunk_start_offset + 1 + 8, io.SEEK_SET)
+                chunk = Chunk.read(ReadDataStream(fh))
+                records = list(breakup_chunk(chunk, validate_crc=True))
+            except Exception as exc:
+                errors.append(f"chunk at byte {chunk_index.chunk_start_offset}: {describe(exc)}")
+                continue
+            yield from records
+    if errors:
+        result.error = f"{len(errors)} damaged part(s) skipped: " + "; ".join(errors[:3])
 
 
 def episode_metadata(result: ReadResult) -> tuple[dict[str, Any], dict[str, Any] | None]:

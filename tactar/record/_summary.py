@@ -11,7 +11,14 @@ from mcap.stream_reader import StreamReader
 
 from tactar.record._errors import BadRecordingError
 from tactar.record._file import END_META, EPISODE_META, PART_SUFFIX
-from tactar.record._mcapio import check_file, decode_meta, is_complete
+from tactar.record._mcapio import (
+    check_file,
+    decode_meta,
+    describe,
+    has_footer,
+    is_complete,
+    summary_crc_error,
+)
 
 
 @dataclass(frozen=True)
@@ -47,13 +54,27 @@ def _episode_name(path: Path) -> str:
 
 
 def summarize(path: str | Path) -> RecordingSummary:
+    """One row of ``tactar recordings list``; a damaged file is a row that says so."""
     path = Path(path)
+    try:
+        return _summarize(path)
+    except Exception as exc:  # a damaged summary: bad bytes, bad UTF-8, bad lengths
+        size = path.stat().st_size if path.exists() else 0
+        return RecordingSummary(path, _episode_name(path), "damaged", None, "?", "?", (), size,
+                                error=f"{describe(exc)}; try `tactar recordings repair {path}`")
+
+
+def _summarize(path: Path) -> RecordingSummary:
     size = path.stat().st_size if path.exists() else 0
     name = _episode_name(path)
     try:
         check_file(path)
     except BadRecordingError as exc:
         return RecordingSummary(path, name, "unreadable", None, "?", "?", (), size, error=str(exc))
+    if not is_complete(path) and has_footer(path):
+        return RecordingSummary(path, name, "damaged", None, "?", "?", (), size,
+                                error="its summary (index) is unreadable; try "
+                                f"`tactar recordings repair {path}`")
     if not is_complete(path):
         task = "?"
         try:
@@ -65,6 +86,10 @@ def summarize(path: str | Path) -> RecordingSummary:
         except Exception:  # cut inside the first records: nothing more to say
             pass
         return RecordingSummary(path, name, "unfinished", None, task, "-", (), size)
+    bad_summary = summary_crc_error(path)
+    if bad_summary is not None:
+        return RecordingSummary(path, name, "damaged", None, "?", "?", (), size,
+                                error=f"{bad_summary}; try `tactar recordings repair {path}`")
     with open(path, "rb") as fh:
         reader = SeekingReader(fh)
         summary = reader.get_summary()
@@ -101,8 +126,12 @@ def topic_counts(path: str | Path) -> dict[str, int] | None:
     path = Path(path)
     if not is_complete(path):
         return None
-    with open(path, "rb") as fh:
-        summary = SeekingReader(fh).get_summary()
+    try:
+        with open(path, "rb") as fh:
+            summary = SeekingReader(fh).get_summary()
+    except Exception as exc:
+        raise BadRecordingError(f"{path}: damaged summary ({describe(exc)}); try "
+                                f"`tactar recordings repair {path}`") from exc
     if summary is None or summary.statistics is None:
         return None
     counts = summary.statistics.channel_message_counts

@@ -67,6 +67,11 @@ class StreamSettings(_Strict):
     )
     uplink_burst: int = Field(default=200, ge=10, le=100_000,
                               description="messages a client may send at once")
+    uplink_flood_s: float = Field(
+        default=5.0, ge=0.5, le=3600.0,
+        description="a client made to wait this long in all for its budget is flooding: "
+        "it is disconnected (code 1008)",
+    )
     uplink_queue: int = Field(
         default=256, ge=16, le=65_536,
         description="messages of one client waiting for the control thread; beyond: dropped",

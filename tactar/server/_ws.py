@@ -52,6 +52,11 @@ async def websocket_endpoint(websocket: WebSocket, token: str | None = None) -> 
         while True:
             delay = client.uplink.delay_s()
             if delay > 0:  # over its budget: read later (TCP slows the sender down)
+                if client.uplink.throttled_s > s.uplink_flood_s:
+                    log.warning("client %d (%s) floods its uplink: disconnected", client.id,
+                                client.label or "no hello")
+                    await websocket.close(code=1008, reason="uplink flood")
+                    break
                 await asyncio.sleep(delay)
             event = await websocket.receive()
             if event["type"] == "websocket.disconnect":

@@ -16,6 +16,10 @@ from tactar.sim._robot import SimRobot
 log = logging.getLogger("tactar.sim")
 
 
+_ORPHANED_RENDERERS: list[mujoco.Renderer] = []
+"""Renderers of cameras closed off their render thread: freeing them there fails (EGL)."""
+
+
 @dataclass(frozen=True)
 class _Pose:
     """What a render needs of the simulation state at one instant (copied under the lock)."""
@@ -100,8 +104,10 @@ class SimCamera(FrameSource):
         if self._renderer is not None:
             if self._owner == threading.get_ident():
                 self._renderer.close()
-            else:  # its GL context is current on another thread: leave it to that thread
-                log.debug("camera %s closed off its render thread; context left", self.name)
+            else:  # its GL context is current on another thread, which alone can free it
+                log.debug("camera %s closed off its render thread; its context is kept",
+                          self.name)
+                _ORPHANED_RENDERERS.append(self._renderer)  # never freed from here
             self._renderer = None
 
     def read(self) -> Frame | None:

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tactar.errors import ConfigError
-from tactar.geometry import R_ROBOT_FROM_XR, Transform, xr_pose_to_robot
+from tactar.geometry import R_ROBOT_FROM_XR, Transform, vector_norm, xr_pose_to_robot
 from tactar.teleop._config import MAX_REACH_M
 
 CALIBRATION_FILE = "xr_world.json"
@@ -49,11 +49,13 @@ def check_calibration(position_m: ArrayLike, quat: ArrayLike) -> None:
     if p.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(p))
                                                   and np.all(np.isfinite(q))):
         raise ValueError("needs a finite position [x, y, z] and quaternion")
-    distance = float(np.linalg.norm(p))
+    distance = float(np.abs(p).max())
+    if distance <= MAX_REACH_M:
+        distance = vector_norm(p)
     if distance > MAX_REACH_M:
         raise ValueError(f"the robot frame would be {distance:.3g} m from the floor origin "
                          f"(at most {MAX_REACH_M:g} m)")
-    norm = float(np.linalg.norm(q))
+    norm = vector_norm(q)
     if abs(norm - 1.0) > 0.01:
         raise ValueError(f"the quaternion must have norm 1 (it has {norm:.3g})")
 

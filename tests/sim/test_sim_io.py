@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -83,3 +85,77 @@ def test_cameras_and_pads_stream_while_running_in_real_time() -> None:
     assert [f.index for f in frames] == sorted({f.index for f in frames})  # new frames only
     assert frames[-1].time_ns > frames[0].time_ns
     assert pads[-1].image.shape == (240, 320, 3)
+
+
+def test_a_slow_camera_render_holds_up_neither_physics_nor_commands() -> None:
+    """Rendering happens on the reader's thread from a copy of the state: a render that
+    takes as long as it likes (here: until the test lets it finish) never blocks the
+    physics thread or the robot's commands."""
+    from tactar.geometry import Transform
+
+    robot = SimRobot()
+    cam = SimCamera(robot, "main/wrist", width=160, height=120, fps=30.0)
+    release = threading.Event()
+    render = cam._render
+
+    def slow_render(pose):  # type: ignore[no-untyped-def]
+        release.wait(10.0)
+        return render(pose)
+
+    cam._render = slow_render  # type: ignore[method-assign]
+    frames: list[object] = []
+
+    def read_then_close() -> None:  # a camera is read and closed on one thread
+        frames.append(cam.read())
+        cam.close()
+
+    cam.open()
+    robot.start()
+    try:
+        reader = threading.Thread(target=read_then_close, daemon=True)
+        reader.start()
+        t_sim0, t0 = robot.time_s, time.monotonic()
+        time.sleep(0.6)
+        state = robot.get_state("main")
+        accepted = robot.set_tcp_target("main", Transform(
+            position=state.T_world_tcp.position + [0.0, 0.0, 0.01],
+            quat_wxyz=state.T_world_tcp.quat_wxyz))
+        sim_advance = robot.time_s - t_sim0
+        wall = time.monotonic() - t0
+        still_rendering = reader.is_alive()
+        release.set()
+        reader.join(timeout=10)
+    finally:
+        release.set()
+        robot.close()
+    assert still_rendering
+    assert accepted is not None
+    assert sim_advance > 0.5 * wall  # the physics kept running while the camera rendered
+    assert frames and frames[0] is not None
+
+
+def test_commands_and_state_do_not_wait_for_a_physics_step() -> None:
+    """While the real-time thread runs, set_tcp_target / get_state / hold return even
+    when the physics holds its lock for long (a slow step on a loaded machine)."""
+    robot = SimRobot()
+    robot.start()
+    try:
+        time.sleep(0.05)
+        done: list[str] = []
+
+        def commands() -> None:
+            st = robot.get_state("main")
+            robot.set_tcp_target("main", st.T_world_tcp)
+            robot.joint_state("main")
+            robot.hold("main")
+            done.append("ok")
+
+        with robot.lock:  # the physics cannot step now
+            worker = threading.Thread(target=commands, daemon=True)
+            worker.start()
+            worker.join(timeout=2.0)
+            returned = not worker.is_alive()
+        worker.join(timeout=5.0)
+    finally:
+        robot.close()
+    assert returned and done == ["ok"]
