@@ -30,11 +30,21 @@ from tactar.export._align import (
     stream_gaps,
     timeline_ns,
 )
-from tactar.geometry import quat_to_matrix, rotation_6d
 from tactar.record._episode import Episode, load_episode
 from tactar.record._errors import BadRecordingError
 from tactar.record._file import PART_SUFFIX
 from tactar.record._mcapio import ReadResult, check_file, is_complete, salvage_records
+from tactar.schema import (
+    ACTION_KEY,
+    TIMESTAMP_KEY,
+    Key,
+    Stream,
+    TopicName,
+    dataset_key,
+    is_image_key,
+    parse_topic,
+    pose9,
+)
 
 FORMAT = "tactar-replay/1"
 
@@ -193,26 +203,23 @@ def select(paths: list[Path], spec: str | None) -> list[Path]:
     return [p for p in chosen if not (p in seen or seen.add(p))]  # type: ignore[func-returns-value]
 
 
-def _streams_of_topics(topics: list[str]) -> set[str]:
-    out = set()
-    for topic in topics:
-        parts = topic.strip("/").split("/")
-        if len(parts) != 3:
-            continue
-        kind, name, leaf = parts
-        key = {
-            ("arm", "state"): "arm",
-            ("arm", "command"): "command",
-            ("tactile", "markers"): "markers",
-            ("camera", "image"): "camera",
-        }.get((kind, leaf))
-        if key:
-            out.add(f"{key}/{name}")
-    return out
+_LABELS = {Stream.ARM_STATE: "arm", Stream.COMMAND: "command", Stream.MARKERS: "markers",
+           Stream.CAMERA: "camera"}
+"""The exported streams, as reports name them (``arm/main``, ``markers/left``, ...)."""
 
 
-def episode_streams(path: Path) -> set[str]:
-    """The exportable streams of a file ("arm/main", "markers/left", "camera/wrist", ...)."""
+def _streams_of_topics(topics: list[str]) -> set[TopicName]:
+    parsed = (parse_topic(t) for t in topics)
+    return {p for p in parsed if p is not None and p.stream in _LABELS}
+
+
+def describe_stream(s: TopicName) -> str:
+    """``arm/main``, ``markers/left``, ``camera/wrist``, ``command/main``."""
+    return f"{_LABELS[s.stream]}/{s.name}"
+
+
+def episode_streams(path: Path) -> set[TopicName]:
+    """The exportable streams of a file (arm states, commands, markers, cameras)."""
     from mcap.reader import SeekingReader
     from mcap.records import Channel
 
@@ -230,12 +237,6 @@ def episode_streams(path: Path) -> set[str]:
 
 
 # --------------------------------------------------------------------------- episode
-
-
-def _pose9(position: NDArray[np.float64], quat_wxyz: NDArray[np.float64]) -> NDArray[np.float32]:
-    return np.concatenate([position, rotation_6d(quat_to_matrix(quat_wxyz))], axis=1).astype(
-        np.float32
-    )
 
 
 class ImageSteps:
@@ -269,32 +270,35 @@ class ImageSteps:
 class _EpisodeArrays:
     """Resamples one decoded episode onto its timeline."""
 
-    def __init__(self, ep: Episode, streams: set[str], cfg: ExportConfig, pcas: dict[str, Any]):
+    def __init__(self, ep: Episode, streams: set[TopicName], cfg: ExportConfig,
+                 pcas: dict[str, Any]):
         self.ep, self.streams, self.cfg, self.pcas = ep, streams, cfg, pcas
 
+    def _names(self, stream: Stream) -> list[str]:
+        return sorted(s.name for s in self.streams if s.stream is stream)
+
     def window(self) -> tuple[int, int, tuple[float, float]]:
-        tracks = [self._times(s) for s in self.streams if not s.startswith("command/")]
+        tracks = [self._times(s) for s in self.streams if s.stream is not Stream.COMMAND]
         starts = [int(t[0]) for t in tracks]
         ends = [int(t[-1]) for t in tracks]
         a, b = max(starts), min(ends)
         first, last = self.ep.time_range_ns()
         return a, b, ((a - first) * 1e-9, (last - b) * 1e-9)
 
-    def _times(self, stream: str) -> NDArray[np.int64]:
-        kind, name = stream.split("/", 1)
-        track = {
-            "arm": self.ep.arms,
-            "command": self.ep.commands,
-            "markers": self.ep.markers,
-            "camera": self.ep.cameras,
-        }[kind][name]
-        return track.time_ns
+    def _times(self, stream: TopicName) -> NDArray[np.int64]:
+        tracks: dict[Stream, dict[str, Any]] = {
+            Stream.ARM_STATE: self.ep.arms,
+            Stream.COMMAND: self.ep.commands,
+            Stream.MARKERS: self.ep.markers,
+            Stream.CAMERA: self.ep.cameras,
+        }
+        return tracks[stream.stream][stream.name].time_ns
 
     def arrays(self, q: NDArray[np.int64]) -> tuple[dict[str, NDArray[Any]], list[str]]:
         out: dict[str, NDArray[Any]] = {}
         notes: list[str] = []
         interp = self.cfg.align == "interp"
-        arms = sorted(s.split("/", 1)[1] for s in self.streams if s.startswith("arm/"))
+        arms = self._names(Stream.ARM_STATE)
         actions = []
         for arm in arms:
             tr = self.ep.arms[arm]
@@ -309,32 +313,34 @@ class _EpisodeArrays:
                 i = nearest_index(t, q)
                 pos, quat, wrench = tr.position_m[i], tr.quat_wxyz[i], tr.wrench_tcp[i]
                 width, force = tr.gripper_width_m[i], tr.gripper_force_n[i]
-            out[f"{arm}_robot_tcp_pose"] = _pose9(pos, quat)
-            out[f"{arm}_robot_tcp_wrench"] = wrench.astype(np.float32)
-            out[f"{arm}_robot_gripper_width"] = width.astype(np.float32).reshape(-1, 1)
-            out[f"{arm}_robot_gripper_force"] = force.astype(np.float32).reshape(-1, 1)
+            out[dataset_key(Key.ROBOT_TCP_POSE, arm)] = pose9(pos, quat)
+            out[dataset_key(Key.ROBOT_TCP_WRENCH, arm)] = wrench.astype(np.float32)
+            out[dataset_key(Key.ROBOT_GRIPPER_WIDTH, arm)] = width.astype(np.float32).reshape(-1, 1)
+            out[dataset_key(Key.ROBOT_GRIPPER_FORCE, arm)] = force.astype(np.float32).reshape(-1, 1)
             tpos, tquat, twidth, note = self._commands(arm, q, pos, quat, width)
             if note:
                 notes.append(note)
-            out[f"{arm}_target_tcp_pose"] = _pose9(tpos, tquat)
-            out[f"{arm}_target_gripper_width"] = twidth.astype(np.float32).reshape(-1, 1)
-            actions += [out[f"{arm}_target_tcp_pose"], out[f"{arm}_target_gripper_width"]]
+            target = out[dataset_key(Key.TARGET_TCP_POSE, arm)] = pose9(tpos, tquat)
+            width_target = out[dataset_key(Key.TARGET_GRIPPER_WIDTH, arm)] = (
+                twidth.astype(np.float32).reshape(-1, 1))
+            actions += [target, width_target]
         if actions:
-            out["action"] = np.concatenate(actions, axis=1)
-        for sensor in sorted(s.split("/", 1)[1] for s in self.streams if s.startswith("markers/")):
+            out[ACTION_KEY] = np.concatenate(actions, axis=1)
+        for sensor in self._names(Stream.MARKERS):
             mk = self.ep.markers[sensor]
             i = nearest_index(mk.time_ns, q)
             flow = interpolate(mk.flow_px, mk.time_ns, q) if interp else mk.flow_px[i]
-            out[f"{sensor}_marker_offset"] = flow.astype(np.float32)
-            out[f"{sensor}_marker_valid"] = mk.valid[i]
-            out[f"{sensor}_marker_offset_emb"] = (
+            out[dataset_key(Key.MARKER_OFFSET, sensor)] = flow.astype(np.float32)
+            out[dataset_key(Key.MARKER_VALID, sensor)] = mk.valid[i]
+            out[dataset_key(Key.MARKER_OFFSET_EMB, sensor)] = (
                 self.pcas[sensor].transform(flow).astype(np.float32)
             )
         h, w = self.cfg.image_size_hw
-        for cam in sorted(s.split("/", 1)[1] for s in self.streams if s.startswith("camera/")):
+        for cam in self._names(Stream.CAMERA):
             track = self.ep.cameras[cam]
-            out[f"{cam}_img"] = ImageSteps(track, nearest_index(track.time_ns, q), (h, w))
-        out["timestamp"] = q.astype(np.float64) * 1e-9
+            out[dataset_key(Key.IMAGE, cam)] = ImageSteps(track, nearest_index(track.time_ns, q),
+                                                          (h, w))
+        out[TIMESTAMP_KEY] = q.astype(np.float64) * 1e-9
         return out, notes
 
     def _commands(self, arm: str, q: NDArray[np.int64], pos: Any, quat: Any, width: Any):
@@ -372,7 +378,7 @@ class _EpisodeArrays:
 def _codec(key: str, image_codec: str = "lz4") -> Any:
     import numcodecs
 
-    if key.endswith("_img"):  # decoded JPEG frames barely compress: favour speed
+    if is_image_key(key):  # decoded JPEG frames barely compress: favour speed
         return numcodecs.Blosc(
             cname=image_codec,
             clevel=5 if image_codec == "lz4" else 1,
@@ -451,7 +457,7 @@ class _ZarrOut:
                 )
             total = (known[0][0] if known else 0) + n
             self.shapes[key] = ((total, *value.shape[1:]), str(value.dtype))
-            if key.endswith("_img"):
+            if is_image_key(key):
                 arr = self.images.get(key)
                 if arr is None:
                     arr = _FrameChunks(
@@ -504,14 +510,14 @@ class _ZarrOut:
         self.root.attrs.update(attrs)
 
 
-def _pcas(streams: set[str], ep: Episode, cfg: ExportConfig) -> dict[str, Any]:
+def _pcas(streams: set[TopicName], ep: Episode, cfg: ExportConfig) -> dict[str, Any]:
     from tactar.tactile.pca import load_pca_for
 
     out = {}
     for s in streams:
-        if not s.startswith("markers/"):
+        if s.stream is not Stream.MARKERS:
             continue
-        sensor = s.split("/", 1)[1]
+        sensor = s.name
         info = ep.metadata.get("sensors", {}).get(sensor, {})
         profile = info.get("profile", sensor) if isinstance(info, dict) else sensor
         pca = load_pca_for(profile, search=tuple(cfg.pca_search))
@@ -578,7 +584,7 @@ def export_zarr(
             EpisodeReport(str(path), "?", "?", 0, 0.0, 0.0, (0.0, 0.0), [], False, reason)
         )
 
-    streams_by: dict[Path, set[str]] = {}
+    streams_by: dict[Path, set[TopicName]] = {}
     for p in paths:
         try:
             streams_by[p] = episode_streams(p)
@@ -587,11 +593,11 @@ def export_zarr(
     if not streams_by:
         raise ExportError("no readable episodes to export")
     required = set().union(*streams_by.values())
-    if not any(s.startswith("arm/") for s in required):
+    if not any(s.stream is Stream.ARM_STATE for s in required):
         raise ExportError("the episodes have no arm state stream (/arm/<arm>/state)")
     good = []
     for p, streams in streams_by.items():
-        missing = sorted(required - streams)
+        missing = sorted(describe_stream(s) for s in required - streams)
         if missing:
             skip(p, f"missing stream(s) {', '.join(missing)} that other episodes have")
         else:
@@ -604,7 +610,7 @@ def export_zarr(
         zout = _ZarrOut(tmp, image_codec=cfg.image_codec)
         for p in tqdm(good, desc="export", unit="episode", disable=not cfg.progress):
             try:
-                ep = load_episode(p, images=any(s.startswith("camera/") for s in required))
+                ep = load_episode(p, images=any(s.stream is Stream.CAMERA for s in required))
             except BadRecordingError as exc:
                 skip(p, str(exc))
                 continue
@@ -632,7 +638,8 @@ def export_zarr(
     return report
 
 
-def _export_one(ep: Episode, streams: set[str], cfg: ExportConfig, zout: _ZarrOut) -> EpisodeReport:
+def _export_one(ep: Episode, streams: set[TopicName], cfg: ExportConfig,
+                zout: _ZarrOut) -> EpisodeReport:
     pcas = _pcas(streams, ep, cfg)
     for sensor, pca in pcas.items():
         zout.pcas.setdefault(sensor, pca)
@@ -653,9 +660,9 @@ def _export_one(ep: Episode, streams: set[str], cfg: ExportConfig, zout: _ZarrOu
     arrays, notes = res.arrays(q)
     zout.append(arrays)
     gaps = [
-        asdict(stream_gaps(s, res._times(s), q, gap_factor=cfg.gap_factor))
-        for s in sorted(streams)
-        if not s.startswith("command/")
+        asdict(stream_gaps(describe_stream(s), res._times(s), q, gap_factor=cfg.gap_factor))
+        for s in sorted(streams, key=describe_stream)
+        if s.stream is not Stream.COMMAND
     ]
     if not ep.complete:
         notes.append(f"salvaged up to the last complete chunk ({ep.salvage_error})")

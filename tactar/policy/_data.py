@@ -21,7 +21,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tactar.errors import InputError
-from tactar.geometry import rotation_6d, rotation_from_6d
+from tactar.schema import (
+    Key,
+    dataset_key,
+    is_image_key,
+    names_with,
+    parse_dataset_key,
+    pose9_from_parts,
+    pose9_parts,
+)
 
 Array = NDArray[np.float32]
 
@@ -65,19 +73,18 @@ def choose_features(keys: set[str], *, rate_hz: float, feedback: str = "auto",
     ``feedback``: "tactile" (every ``*_marker_offset_emb``), "force" (every arm's TCP
     wrench) or "auto" (tactile when the data has it, else force).
     """
-    suffix = "_robot_tcp_pose"
-    arms = tuple(sorted(k[: -len(suffix)] for k in keys if k.endswith(suffix)))
+    arms = names_with(keys, Key.ROBOT_TCP_POSE)
     if not arms:
         raise InputError("the dataset has no <arm>_robot_tcp_pose key: is it a tactar export?")
-    missing = [f"{a}_{s}" for a in arms for s in ("target_tcp_pose", "target_gripper_width",
-                                                   "robot_gripper_width")
-               if f"{a}_{s}" not in keys]
+    missing = [dataset_key(k, a) for a in arms
+               for k in (Key.TARGET_TCP_POSE, Key.TARGET_GRIPPER_WIDTH, Key.ROBOT_GRIPPER_WIDTH)
+               if dataset_key(k, a) not in keys]
     if missing:
         raise InputError(f"the dataset lacks {', '.join(missing)}")
-    sensors = tuple(sorted(k[: -len("_marker_offset_emb")] for k in keys
-                           if k.endswith("_marker_offset_emb")))
-    tactile = tuple(f"{s}_marker_offset_emb" for s in sensors)
-    wrenches = tuple(f"{a}_robot_tcp_wrench" for a in arms if f"{a}_robot_tcp_wrench" in keys)
+    sensors = names_with(keys, Key.MARKER_OFFSET_EMB)
+    tactile = tuple(dataset_key(Key.MARKER_OFFSET_EMB, s) for s in sensors)
+    wrenches = tuple(dataset_key(Key.ROBOT_TCP_WRENCH, a) for a in arms
+                     if dataset_key(Key.ROBOT_TCP_WRENCH, a) in keys)
     if feedback == "auto":
         feedback = "tactile" if tactile else "force"
     if feedback == "tactile":
@@ -90,11 +97,13 @@ def choose_features(keys: set[str], *, rate_hz: float, feedback: str = "auto",
         fast = wrenches
     else:
         raise InputError(f"unknown feedback {feedback!r}; use tactile, force or auto")
-    proprio = [f"{a}_robot_tcp_pose" for a in arms] + [f"{a}_robot_gripper_width" for a in arms]
+    proprio = ([dataset_key(Key.ROBOT_TCP_POSE, a) for a in arms]
+               + [dataset_key(Key.ROBOT_GRIPPER_WIDTH, a) for a in arms])
     if wrench_obs:
         proprio += list(wrenches)
     proprio += list(tactile)
-    cams = tuple(sorted(k for k in keys if k.endswith("_img"))) if cameras else ()
+    cams = (tuple(dataset_key(Key.IMAGE, c) for c in names_with(keys, Key.IMAGE))
+            if cameras else ())
     return FeatureSpec(arms=arms, proprio=tuple(proprio), feedback=fast, cameras=cams,
                        sensors=sensors, rate_hz=float(rate_hz))
 
@@ -102,22 +111,20 @@ def choose_features(keys: set[str], *, rate_hz: float, feedback: str = "auto",
 # ------------------------------------------------------------------ relative poses
 
 
-def to_relative(pose9: Array, base9: Array) -> Array:
-    """Poses (..., 9) [xyz, 6D] in the frame of ``base9`` (..., 9) (broadcast)."""
-    R_b = rotation_from_6d(base9[..., 3:])
-    R = rotation_from_6d(pose9[..., 3:])
-    p = np.einsum("...ji,...j->...i", R_b, pose9[..., :3] - base9[..., :3])
-    R_rel = np.einsum("...ji,...jk->...ik", R_b, R)
-    return np.concatenate([p, rotation_6d(R_rel)], axis=-1).astype(np.float32)
+def to_relative(pose: Array, base: Array) -> Array:
+    """Poses (..., 9) [xyz, 6D] in the frame of ``base`` (..., 9) (broadcast)."""
+    p_b, R_b = pose9_parts(base)
+    p, R = pose9_parts(pose)
+    p_rel = np.einsum("...ji,...j->...i", R_b, p - p_b)
+    return pose9_from_parts(p_rel, np.einsum("...ji,...jk->...ik", R_b, R))
 
 
-def to_absolute(rel9: Array, base9: Array) -> Array:
+def to_absolute(rel: Array, base: Array) -> Array:
     """Inverse of :func:`to_relative`: poses in the world frame."""
-    R_b = rotation_from_6d(base9[..., 3:])
-    R_rel = rotation_from_6d(rel9[..., 3:])
-    p = np.einsum("...ij,...j->...i", R_b, rel9[..., :3]) + base9[..., :3]
-    R = np.einsum("...ij,...jk->...ik", R_b, R_rel)
-    return np.concatenate([p, rotation_6d(R)], axis=-1).astype(np.float32)
+    p_b, R_b = pose9_parts(base)
+    p_rel, R_rel = pose9_parts(rel)
+    p = np.einsum("...ij,...j->...i", R_b, p_rel) + p_b
+    return pose9_from_parts(p, np.einsum("...ij,...jk->...ik", R_b, R_rel))
 
 
 # ------------------------------------------------------------------ normaliser
@@ -195,7 +202,7 @@ def load_replay(path: str | Path, *, image_hw: tuple[int, int] = (96, 128),
     data: dict[str, NDArray[Any]] = {}
     for key in sorted(names):
         arr = group[key]
-        if key.endswith("_img"):
+        if is_image_key(key):
             data[key] = _resized_images(arr, image_hw)
         else:
             data[key] = np.asarray(arr[...])
@@ -318,7 +325,8 @@ def episode_proprio(ep: dict[str, NDArray[Any]], features: FeatureSpec,
     for key in features.proprio:
         x = ep[key][obs_idx].astype(np.float32)
         x = x.reshape(*obs_idx.shape, -1)
-        if relative and key.endswith("_robot_tcp_pose"):
+        parsed = parse_dataset_key(key)
+        if relative and parsed is not None and parsed.key is Key.ROBOT_TCP_POSE:
             x = to_relative(x, x[:, -1:, :])
         parts.append(x)
     return np.concatenate(parts, axis=-1).astype(np.float32)
@@ -329,11 +337,11 @@ def episode_actions(ep: dict[str, NDArray[Any]], features: FeatureSpec, act_idx:
     """(B, horizon, 10 * arms) commanded pose + width per arm, relative to the base TCP."""
     parts = []
     for arm in features.arms:
-        pose = ep[f"{arm}_target_tcp_pose"][act_idx].astype(np.float32)
+        pose = ep[dataset_key(Key.TARGET_TCP_POSE, arm)][act_idx].astype(np.float32)
         if relative:
-            base = ep[f"{arm}_robot_tcp_pose"][base_idx].astype(np.float32)[:, None, :]
-            pose = to_relative(pose, base)
-        width = ep[f"{arm}_target_gripper_width"][act_idx].astype(np.float32)
+            base = ep[dataset_key(Key.ROBOT_TCP_POSE, arm)][base_idx].astype(np.float32)
+            pose = to_relative(pose, base[:, None, :])
+        width = ep[dataset_key(Key.TARGET_GRIPPER_WIDTH, arm)][act_idx].astype(np.float32)
         parts += [pose, width.reshape(*act_idx.shape, 1)]
     return np.concatenate(parts, axis=-1).astype(np.float32)
 

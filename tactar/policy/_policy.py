@@ -31,6 +31,7 @@ from tactar.policy._data import (
 from tactar.policy._diffusion import DiffusionConfig, LatentDiffusion
 from tactar.policy._tokenizer import AsymmetricTokenizer, TokenizerConfig
 from tactar.policy._vision import ImageEncoder
+from tactar.schema import Key, dataset_key
 
 CHECKPOINT_FORMAT = "tactar-rdp/1"
 
@@ -279,7 +280,7 @@ class RDPPolicy:
             self.meta.latent_mean).to(z)
         self._state = self.model.tokenizer.start(z)
         latest = self._history[-1]
-        self._base = {a: np.asarray(latest.values[f"{a}_robot_tcp_pose"], np.float32)
+        self._base = {a: np.asarray(latest.values[dataset_key(Key.ROBOT_TCP_POSE, a)], np.float32)
                       for a in self.features.arms}
         self.plans += 1
 

@@ -16,9 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tactar.errors import InputError
-from tactar.geometry import Transform, matrix_to_quat, quat_to_matrix, rotation_6d, rotation_from_6d
 from tactar.policy._policy import Observation, RDPPolicy
 from tactar.robot import ArmState, GripperCommand, Robot
+from tactar.schema import Key, dataset_key, parse_dataset_key, pose9_of, transform_of
 from tactar.tactile.pca import TactilePCA
 
 
@@ -29,7 +29,7 @@ class SensorReadings(Protocol):
         """Latest raw marker flow (N, 2) in working-image pixels, or None before the first."""
 
     def camera_rgb(self, camera: str) -> NDArray[np.uint8] | None:
-        """Latest RGB image of ``camera`` (the dataset key without ``_img``), or None."""
+        """Latest RGB image of ``camera`` (its recorded name), or None."""
 
 
 @dataclass(frozen=True)
@@ -101,23 +101,23 @@ class PolicyRunner:
         values: dict[str, Any] = {}
         for arm in f.arms:
             s = states[arm]
-            R = quat_to_matrix(s.T_world_tcp.quat_wxyz)
-            values[f"{arm}_robot_tcp_pose"] = np.concatenate([s.T_world_tcp.position,
-                                                              rotation_6d(R)])
-            values[f"{arm}_robot_gripper_width"] = np.array([s.gripper_width_m])
-            values[f"{arm}_robot_gripper_force"] = np.array([s.gripper_force_n])
-            values[f"{arm}_robot_tcp_wrench"] = np.asarray(s.wrench_tcp, np.float64)
+            values[dataset_key(Key.ROBOT_TCP_POSE, arm)] = pose9_of(s.T_world_tcp)
+            values[dataset_key(Key.ROBOT_GRIPPER_WIDTH, arm)] = np.array([s.gripper_width_m])
+            values[dataset_key(Key.ROBOT_GRIPPER_FORCE, arm)] = np.array([s.gripper_force_n])
+            values[dataset_key(Key.ROBOT_TCP_WRENCH, arm)] = np.asarray(s.wrench_tcp, np.float64)
         for sensor in f.sensors:
             pca = self._pcas[sensor]
             flow = self.readings.marker_flow(sensor)
             if flow is None:  # before the first frame: the unloaded gel
                 flow = np.zeros((pca.marker_count, 2))
-            values[f"{sensor}_marker_offset_emb"] = pca.transform(flow)
+            values[dataset_key(Key.MARKER_OFFSET_EMB, sensor)] = pca.transform(flow)
         images = {}
         for key in f.cameras:
-            img = self.readings.camera_rgb(key[: -len("_img")])
+            parsed = parse_dataset_key(key)
+            camera = parsed.name if parsed is not None else key
+            img = self.readings.camera_rgb(camera)
             if img is None:
-                raise InputError(f"camera {key[:-4]} has no image yet")
+                raise InputError(f"camera {camera} has no image yet")
             images[key] = img
         return Observation(values, images)
 
@@ -155,10 +155,8 @@ class PolicyRunner:
             self.stopped = "non-finite action"
             raise
         self.stats.act_ms.append((time.perf_counter() - t0) * 1e3)
-        for arm, (pose9, width) in targets.items():
-            T = Transform(position=pose9[:3].astype(np.float64),
-                          quat_wxyz=matrix_to_quat(rotation_from_6d(pose9[3:])))
-            if self.robot.set_tcp_target(arm, T) is None:
+        for arm, (pose, width) in targets.items():
+            if self.robot.set_tcp_target(arm, transform_of(pose)) is None:
                 self.stats.rejected_targets += 1
             self.robot.set_gripper(arm, GripperCommand(max(0.0, width), cfg.gripper_max_force_n))
         self._executed += 1

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from tactar.errors import ConfigError, InputError
 from tactar.policy._policy import RDPPolicy
 from tactar.policy._runner import PolicyRunner, RunnerConfig, RunnerStats
+from tactar.schema import Key, names_with
 
 
 @dataclass(frozen=True)
@@ -135,7 +136,7 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
                           camera_fps=30.0) as ep:
             sensors, cameras = stream_names(ep)
             absent = [s for s in f.sensors if s not in sensors]
-            absent += [c for c in f.cameras if c[: -len("_img")] not in cameras]
+            absent += [c for c in names_with(f.cameras, Key.IMAGE) if c not in cameras]
             if absent:
                 raise InputError(f"the {task} scene has no {', '.join(absent)} "
                                  "that the policy was trained with")

@@ -16,15 +16,7 @@ Typical use::
 See docs/data.md for the channels, units and frames.
 """
 
-from tactar.record._episode import (
-    ArmTrack,
-    CommandTrack,
-    ControllerTrack,
-    Episode,
-    ImageTrack,
-    MarkerTrack,
-    load_episode,
-)
+from tactar.record._episode import Episode, load_episode
 from tactar.record._errors import BadRecordingError, OutputExistsError, RecordingError
 from tactar.record._hooks import RecordingRobot, StateSampler, camera_callback, marker_callback
 from tactar.record._quality import ForceStability, force_stability, rolling_std
@@ -38,6 +30,7 @@ from tactar.record._recorder import (
 )
 from tactar.record._repair import RepairReport, relabel_recording, repair_recording
 from tactar.record._summary import RecordingSummary, list_recordings
+from tactar.schema import ArmTrack, CommandTrack, ControllerTrack, ImageTrack, MarkerTrack
 
 __all__ = [
     "LABELS",

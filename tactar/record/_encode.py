@@ -1,15 +1,34 @@
-"""Turning queued recorder items into MCAP messages (runs on the writer thread)."""
+"""Turning queued recorder items into MCAP messages (runs on the writer thread).
+
+Each queued item names its stream; the schema (:mod:`tactar.schema`) encodes it, and the
+display copies Foxglove draws (TCP frames, targets, controller poses, tactile arrows) are
+added at most at ``display_rate_hz``.
+"""
 
 from __future__ import annotations
 
 import logging
 from typing import Any
 
-import numpy as np
-
-from tactar.record import _schemas as S  # noqa: N812 - short name for the schema module
 from tactar.record._errors import RecordingError
 from tactar.record._file import EpisodeFile
+from tactar.schema import (
+    WORLD_FRAME,
+    ArmStateMessage,
+    CommandMessage,
+    ControllerMessage,
+    EventMessage,
+    JointStateMessage,
+    MarkerMessage,
+    Stream,
+    compressed_image_bytes,
+    dumps,
+    frame_transform,
+    pose_in_frame,
+    scene_update_arrows,
+    tcp_frame,
+    topic,
+)
 
 log = logging.getLogger("tactar.record")
 
@@ -36,93 +55,60 @@ class MessageEncoder:
             self._profiles[sensor] = profile
         return self._profiles[sensor]
 
-    def _display(self, topic: str, t: int) -> bool:
+    def _display(self, topic_: str, t: int) -> bool:
         """Rate-limit a display copy to ``display_rate_hz`` (by capture time)."""
-        due = self._display_due.get(topic)
+        due = self._display_due.get(topic_)
         if due is not None and due - 1_000_000_000 < t < due:
             return False
-        self._display_due[topic] = t + round(1e9 / self.config.display_rate_hz) - 2_000_000
+        self._display_due[topic_] = t + round(1e9 / self.config.display_rate_hz) - 2_000_000
         return True
 
-    def write(self, f: EpisodeFile, kind: str, payload: tuple[str, tuple[Any, ...], int]) -> int:
+    def _pose_copy(self, f: EpisodeFile, stream: Stream, name: str, T: Any, t: int,
+                   pub: int) -> None:
+        display = topic(stream, name)
+        if T is not None and self._display(display, t):
+            f.add(display, "foxglove.PoseInFrame", dumps(pose_in_frame(t, WORLD_FRAME, T)),
+                  log_ns=t, publish_ns=pub)
+
+    def write(self, f: EpisodeFile, stream: Stream,
+              payload: tuple[str, tuple[Any, ...], int]) -> int:
         """Encode one queued item into ``f``; returns the number of messages written."""
-        topic, args, pub = payload
+        name, args, pub = payload
+        data_topic = topic(stream, name)
         n0 = sum(f.counts.values())
-        if kind == "arm":
-            arm, st = args
-            T, tgt = st.T_world_tcp, st.T_world_target
-            msg = {
-                "time_ns": int(st.time_ns),
-                "position_m": T.position.tolist(),
-                "quat_wxyz": T.quat_wxyz.tolist(),
-                "wrench_tcp": np.asarray(st.wrench_tcp, dtype=np.float64).reshape(6).tolist(),
-                "gripper_width_m": float(st.gripper_width_m),
-                "gripper_force_n": float(st.gripper_force_n),
-                "holding": bool(st.holding),
-                "target_position_m": None if tgt is None else tgt.position.tolist(),
-                "target_quat_wxyz": None if tgt is None else tgt.quat_wxyz.tolist(),
-            }
-            t = int(st.time_ns)
-            f.add(topic, "tactar.ArmState", S.dumps(msg), log_ns=t, publish_ns=pub)
-            if self._display(S.arm_tf_topic(arm), t):
-                tf = S.frame_transform(t, S.WORLD_FRAME, S.tcp_frame(arm), T)
-                f.add(
-                    S.arm_tf_topic(arm),
-                    "foxglove.FrameTransform",
-                    S.dumps(tf),
-                    log_ns=t,
-                    publish_ns=pub,
-                )
-        elif kind == "cmd":
-            arm, T, width, force, accepted, source, t = args
-            msg = {
-                "time_ns": t,
-                "position_m": None if T is None else T.position.tolist(),
-                "quat_wxyz": None if T is None else T.quat_wxyz.tolist(),
-                "gripper_width_m": None if width is None else float(width),
-                "gripper_max_force_n": None if force is None else float(force),
-                "accepted": bool(accepted),
-                "source": source,
-            }
-            f.add(topic, "tactar.Command", S.dumps(msg), log_ns=t, publish_ns=pub)
-            if T is not None and self._display(S.target_pose_topic(arm), t):
-                pose = S.pose_in_frame(t, S.WORLD_FRAME, T)
-                f.add(
-                    S.target_pose_topic(arm),
-                    "foxglove.PoseInFrame",
-                    S.dumps(pose),
-                    log_ns=t,
-                    publish_ns=pub,
-                )
-        elif kind == "markers":
-            sensor, fr, arrows = args
-            t = int(fr.time_ns)
-            msg = {
-                "time_ns": t,
-                "index": int(fr.index),
-                "image_size": [int(fr.image_size[0]), int(fr.image_size[1])],
-                "frame_valid": bool(fr.frame_valid),
-                "flow_px": S.rounded(fr.flow_px),
-                "reference_px": S.rounded(fr.reference_px),
-                "valid": np.asarray(fr.valid, dtype=np.int8).tolist(),
-                "inferred": np.asarray(fr.inferred, dtype=np.int8).tolist(),
-            }
-            f.add(topic, "tactar.MarkerFrame", S.dumps(msg), log_ns=t, publish_ns=pub)
+        if stream is Stream.ARM_STATE:
+            (state,) = args
+            t = int(state.time_ns)
+            f.add(data_topic, ArmStateMessage.schema, dumps(ArmStateMessage.encode(state)),
+                  log_ns=t, publish_ns=pub)
+            display = topic(Stream.ARM_TCP, name)
+            if self._display(display, t):
+                tf = frame_transform(t, WORLD_FRAME, tcp_frame(name), state.T_world_tcp)
+                f.add(display, "foxglove.FrameTransform", dumps(tf), log_ns=t, publish_ns=pub)
+        elif stream is Stream.COMMAND:
+            t, target, width, force, accepted, source = args
+            msg = CommandMessage.encode(t, target, width, force, accepted, source)
+            f.add(data_topic, CommandMessage.schema, dumps(msg), log_ns=t, publish_ns=pub)
+            self._pose_copy(f, Stream.TARGET, name, target, t, pub)
+        elif stream is Stream.MARKERS:
+            frame, arrows = args
+            t = int(frame.time_ns)
+            f.add(data_topic, MarkerMessage.schema, dumps(MarkerMessage.encode(frame)),
+                  log_ns=t, publish_ns=pub)
             if arrows is None:
-                profile = self._profile(sensor)
+                profile = self._profile(name)
                 if profile is not None and profile.kind == "optical":
                     from tactar.tactile.field import marker_arrows
 
-                    arrows = marker_arrows(profile, fr)
+                    arrows = marker_arrows(profile, frame)
             if arrows is not None:
-                info = self.config.sensors.get(sensor)
-                frame_id = S.tcp_frame(info.arm if info else "main")
-                upd = S.scene_update_arrows(
-                    t, frame_id, sensor, arrows.start_tcp, arrows.end_tcp, arrows.heat
-                )
-                f.add(S.arrows_topic(sensor), "foxglove.SceneUpdate", upd, log_ns=t, publish_ns=pub)
-        elif kind == "image":
-            name, t, jpeg, image = args
+                info = self.config.sensors.get(name)
+                upd = scene_update_arrows(t, tcp_frame(info.arm if info else "main"), name,
+                                          arrows.start_tcp, arrows.end_tcp, arrows.heat)
+                f.add(topic(Stream.ARROWS, name), "foxglove.SceneUpdate", upd, log_ns=t,
+                      publish_ns=pub)
+        elif stream in (Stream.CAMERA, Stream.TACTILE_IMAGE):
+            t, jpeg, image = args
             if jpeg is None:
                 import cv2
 
@@ -132,35 +118,21 @@ class MessageEncoder:
                 if not ok:
                     raise RecordingError(f"JPEG encoding failed for {name}")
                 jpeg = buf.tobytes()
-            data = S.compressed_image_bytes(t, name, jpeg)
-            f.add(topic, "foxglove.CompressedImage", data, log_ns=t, publish_ns=pub)
-        elif kind == "controller":
-            hand, T, t, trigger, squeeze, buttons, engaged = args
-            msg = {
-                "time_ns": t,
-                "position_m": T.position.tolist(),
-                "quat_wxyz": T.quat_wxyz.tolist(),
-                "trigger": trigger,
-                "squeeze": squeeze,
-                "buttons": [int(b) for b in buttons],
-                "engaged": bool(engaged),
-            }
-            f.add(topic, "tactar.ControllerInput", S.dumps(msg), log_ns=t, publish_ns=pub)
-            if self._display(S.controller_pose_topic(hand), t):
-                pose = S.pose_in_frame(t, S.WORLD_FRAME, T)
-                f.add(
-                    S.controller_pose_topic(hand),
-                    "foxglove.PoseInFrame",
-                    S.dumps(pose),
-                    log_ns=t,
-                    publish_ns=pub,
-                )
-        elif kind == "joints":
-            names, position, t = args
-            msg = {"time_ns": t, "names": list(names), "position": list(position)}
-            f.add(topic, "tactar.JointState", S.dumps(msg), log_ns=t, publish_ns=pub)
-        elif kind == "event":
-            name, detail, t = args
-            msg = {"time_ns": t, "name": name, "detail": detail}
-            f.add(topic, "tactar.Event", S.dumps(msg), log_ns=t, publish_ns=pub)
+            f.add(data_topic, "foxglove.CompressedImage", compressed_image_bytes(t, name, jpeg),
+                  log_ns=t, publish_ns=pub)
+        elif stream is Stream.CONTROLLER_INPUT:
+            t, T, trigger, squeeze, buttons, engaged = args
+            msg = ControllerMessage.encode(t, T, trigger, squeeze, buttons, engaged)
+            f.add(data_topic, ControllerMessage.schema, dumps(msg), log_ns=t, publish_ns=pub)
+            self._pose_copy(f, Stream.CONTROLLER_POSE, name, T, t, pub)
+        elif stream is Stream.JOINTS:
+            t, names, position = args
+            f.add(data_topic, JointStateMessage.schema,
+                  dumps(JointStateMessage.encode(t, names, position)), log_ns=t, publish_ns=pub)
+        elif stream is Stream.EVENTS:
+            t, event, detail = args
+            f.add(data_topic, EventMessage.schema, dumps(EventMessage.encode(t, event, detail)),
+                  log_ns=t, publish_ns=pub)
+        else:
+            raise RecordingError(f"the recorder does not write {stream} items")
         return sum(f.counts.values()) - n0

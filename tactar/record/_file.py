@@ -19,7 +19,7 @@ from typing import Any
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
-from tactar.record._schemas import FORMAT, SCHEMA_BYTES
+from tactar.schema import FORMAT, SCHEMA_BYTES
 
 log = logging.getLogger("tactar.record")
 

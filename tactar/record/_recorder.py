@@ -29,12 +29,12 @@ import numpy as np
 
 from tactar.camera import Frame
 from tactar.geometry import Transform
-from tactar.record import _schemas as S  # noqa: N812 - short name for the schema module
 from tactar.record._encode import MessageEncoder
 from tactar.record._errors import RecordingError
 from tactar.record._file import EPISODE_META, EpisodeFile, unique_path
 from tactar.record._queue import DropQueue
 from tactar.robot import ArmState
+from tactar.schema import FORMAT, Stream, stream_name, topic
 from tactar.tactile._types import ArrowField, MarkerFrame
 
 log = logging.getLogger("tactar.record")
@@ -65,7 +65,9 @@ class RecorderConfig:
     Attributes:
         out_dir: folder of the episode files (created).
         task: task name used when ``start_episode`` gets none.
-        sensors: tactile sensor name -> :class:`SensorInfo`.
+        sensors: tactile sensor name -> :class:`SensorInfo`; names are kept in their
+            recorded spelling (:func:`tactar.schema.stream_name`: ``main/gelsight-mini``
+            is ``main_gelsight_mini`` in topics, metadata and datasets).
         cameras: camera names expected (metadata only; any camera may be written).
         chunk_s: the longest a chunk stays open (the most a crash loses), seconds.
         chunk_max_bytes: a chunk is also closed when it grows past this.
@@ -105,6 +107,9 @@ class RecorderConfig:
         if not 1 <= self.jpeg_quality <= 100:
             raise ValueError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
         object.__setattr__(self, "out_dir", Path(self.out_dir))
+        object.__setattr__(self, "sensors",
+                           {stream_name(k): v for k, v in self.sensors.items()})
+        object.__setattr__(self, "cameras", tuple(stream_name(c) for c in self.cameras))
 
 
 @dataclass(frozen=True)
@@ -413,18 +418,20 @@ class Recorder:
         )
 
     # ------------------------------------------------------------------ writes
-    def _put(self, kind: str, key: str, payload: tuple[Any, ...], nbytes: int = 256) -> None:
+    def _put(self, stream: Stream, name: str, payload: tuple[Any, ...],
+             nbytes: int = 256) -> None:
         if self._active:
+            name = stream_name(name) if name else name
             self._queue.put(
-                (kind, (key, payload, int(self._clock()))),
-                key=key,
+                (stream, (name, payload, int(self._clock()))),
+                key=topic(stream, name),
                 nbytes=nbytes,
                 wait=self.config.overflow == "wait",
             )
 
     def write_arm_state(self, arm: str, state: ArmState) -> None:
         """Measured TCP pose, wrench, gripper and accepted target of one arm."""
-        self._put("arm", S.arm_state_topic(arm), (arm, state))
+        self._put(Stream.ARM_STATE, arm, (state,))
 
     def write_command(
         self,
@@ -445,11 +452,8 @@ class Recorder:
         not change. ``time_ns`` defaults to now on the recording clock.
         """
         t = int(self._clock()) if time_ns is None else int(time_ns)
-        self._put(
-            "cmd",
-            S.command_topic(arm),
-            (arm, T_world_target, gripper_width_m, gripper_max_force_n, accepted, source, t),
-        )
+        self._put(Stream.COMMAND, arm,
+                  (t, T_world_target, gripper_width_m, gripper_max_force_n, accepted, source))
 
     def write_marker_frame(
         self, sensor: str, frame: MarkerFrame, arrows: ArrowField | None = None
@@ -460,7 +464,7 @@ class Recorder:
         in ``config.sensors``; otherwise no arrow message is written.
         """
         n = frame.marker_count
-        self._put("markers", S.markers_topic(sensor), (sensor, frame, arrows), nbytes=64 * n + 256)
+        self._put(Stream.MARKERS, sensor, (frame, arrows), nbytes=64 * n + 256)
 
     def write_image(
         self,
@@ -486,18 +490,15 @@ class Recorder:
             t = time_ns if time_ns is not None else (frame.time_ns if frame is not None else None)
             if t is None:
                 raise ValueError("jpeg bytes need their capture time_ns")
-        topic = S.tactile_image_topic(camera) if tactile else S.camera_topic(camera)
-        t = int(t)
-        self._put("image", topic, (camera, t, jpeg, image), nbytes=nbytes)
+        stream = Stream.TACTILE_IMAGE if tactile else Stream.CAMERA
+        self._put(stream, camera, (int(t), jpeg, image), nbytes=nbytes)
 
     def write_joint_state(
         self, arm: str, names: Sequence[str], position: Sequence[float], time_ns: int
     ) -> None:
         """Joint positions of one arm (rad / m), named as in its robot model; for drawing
         the robot bodies in the preview."""
-        self._put(
-            "joints", S.joints_topic(arm), (tuple(names), tuple(map(float, position)), int(time_ns))
-        )
+        self._put(Stream.JOINTS, arm, (int(time_ns), tuple(names), tuple(map(float, position))))
 
     def write_controller(
         self,
@@ -512,25 +513,22 @@ class Recorder:
     ) -> None:
         """A headset controller pose (already in the robot world frame) and its inputs."""
         t = int(self._clock()) if time_ns is None else int(time_ns)
-        self._put(
-            "controller",
-            S.controller_input_topic(hand),
-            (hand, T_world_controller, t, float(trigger), float(squeeze), tuple(buttons), engaged),
-        )
+        self._put(Stream.CONTROLLER_INPUT, hand,
+                  (t, T_world_controller, float(trigger), float(squeeze), tuple(buttons), engaged))
 
     def write_event(
         self, name: str, detail: Mapping[str, Any] | None = None, *, time_ns: int | None = None
     ) -> None:
         """A discrete event (perturbation, clutch, safety stop) on ``/events``."""
         t = int(self._clock()) if time_ns is None else int(time_ns)
-        self._put("event", S.EVENTS_TOPIC, (name, dict(detail or {}), t))
+        self._put(Stream.EVENTS, "", (t, name, dict(detail or {})))
 
     # ------------------------------------------------------------------ metadata
     def _episode_metadata(
         self, task: str, start_ns: int, now: _dt.datetime, extra: Mapping[str, Any] | None
     ) -> dict[str, Any]:
         meta: dict[str, Any] = {
-            "format": S.FORMAT,
+            "format": FORMAT,
             "task": task,
             "start_time_ns": str(start_ns),
             "clock": self._clock_name,

@@ -14,6 +14,7 @@ import numpy as np
 from tactar.errors import ConfigError
 from tactar.record._hooks import RecordingRobot
 from tactar.record._recorder import EpisodeInfo, Recorder, RecorderConfig, SensorInfo
+from tactar.schema import stream_name
 from tactar.tactile import MarkerFrame
 
 log = logging.getLogger("tactar.record")
@@ -59,10 +60,6 @@ class SimRecordConfig:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
         if self.seconds is not None and not (np.isfinite(self.seconds) and self.seconds > 0):
             raise ConfigError(f"--seconds must be a positive number, got {self.seconds}")
-
-
-def sensor_key(arm: str, profile: str) -> str:
-    return f"{arm}_{profile.replace('-', '_')}"
 
 
 def _clock_of(robot: Any) -> Callable[[], int]:
@@ -135,8 +132,8 @@ class _ExpertDriver:
 
 def stream_names(ep: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     """The episode's pads and cameras by their recorded (and exported) names."""
-    sensors = {sensor_key(s.arm, s.profile.name): s for s in ep.sensors}
-    cameras = {c.name.replace("/", "_"): c for c in ep.cameras}
+    sensors = {stream_name(s.name): s for s in ep.sensors}
+    cameras = {stream_name(c.name): c for c in ep.cameras}
     return sensors, cameras
 
 

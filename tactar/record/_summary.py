@@ -19,6 +19,7 @@ from tactar.record._mcapio import (
     is_complete,
     summary_crc_error,
 )
+from tactar.schema import Stream, parse_topic
 
 
 @dataclass(frozen=True)
@@ -99,9 +100,9 @@ def _summarize(path: Path) -> RecordingSummary:
     stats = summary.statistics
     counts = stats.channel_message_counts if stats else {}
     topics = [c.topic for cid, c in summary.channels.items() if counts.get(cid, 0) > 0]
-    sensors = sorted(
-        {t.split("/")[2] for t in topics if t.startswith("/tactile/") and t.endswith("/markers")}
-    ) + sorted({f"cam:{t.split('/')[2]}" for t in topics if t.startswith("/camera/")})
+    parsed = [p for p in map(parse_topic, topics) if p is not None]
+    sensors = sorted({p.name for p in parsed if p.stream is Stream.MARKERS}) + sorted(
+        {f"cam:{p.name}" for p in parsed if p.stream is Stream.CAMERA})
     duration = (
         (stats.message_end_time - stats.message_start_time) * 1e-9
         if stats and stats.message_count

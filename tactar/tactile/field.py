@@ -10,7 +10,7 @@ is hard to see in 2D, so it is shown as arrows sinking into the gel). Force sens
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from tactar.tactile._profile import SensorProfile
 from tactar.tactile._types import ArrowField, MarkerFrame
@@ -60,6 +60,20 @@ def deformation_field(
     field[:, :2] = flow * scale
     field[:, 2] = o_z
     return field
+
+
+def heat_rgb(heat: ArrayLike) -> NDArray[np.float64]:
+    """(N,) heat in [0, 1] -> (N, 3) RGB in [0, 1]: blue -> cyan -> green -> yellow -> red.
+
+    The one colour map of the arrows: the page (``web/js/arrows.js`` ``lengthColor``), the
+    desktop preview and the recorded Foxglove arrows all draw it (a test keeps the page's
+    copy equal to this one).
+    """
+    x = np.clip(np.asarray(heat, dtype=np.float64).reshape(-1), 0.0, 1.0)
+    r = np.where(x < 0.5, 0.1, np.where(x < 0.75, 0.1 + 3.6 * (x - 0.5), 1.0))
+    g = np.where(x < 0.25, 0.35 + 2.6 * x, np.where(x < 0.75, 1.0, 1.0 - 3.6 * (x - 0.75)))
+    b = np.where(x < 0.25, 1.0, np.where(x < 0.5, 1.0 - 3.6 * (x - 0.25), 0.1))
+    return np.stack([r, g, b], axis=1)
 
 
 def _heat(lengths: NDArray[np.float64], max_length_m: float) -> NDArray[np.float32]:

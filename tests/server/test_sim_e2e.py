@@ -117,6 +117,7 @@ def test_buttons_record_an_episode_of_the_simulated_session(sim_server: ServerTh
     episode = load_episode(files[0], images=False)
     assert episode.complete
     assert "main" in episode.arms and "main" in episode.commands
-    names = sorted(episode.markers)  # the recorder's topic-safe spelling of the sensor names
-    assert len(names) == 2 and "gelsight-mini" in names[0] and "mctac-5x5" in names[1]
+    # one spelling for a pad whoever records it: the same names as `tactar record --sim`
+    assert sorted(episode.markers) == ["main_gelsight_mini", "main_mctac_5x5"]
+    assert sorted(episode.metadata["sensors"]) == ["main_gelsight_mini", "main_mctac_5x5"]
     assert "right" in episode.controllers
