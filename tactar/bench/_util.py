@@ -43,16 +43,20 @@ def percentiles_ms(samples_ns: list[int] | np.ndarray) -> tuple[float, float]:
 
 @dataclass(frozen=True)
 class Figure:
-    """One measured figure against its target (lower is better unless ``higher``)."""
+    """One measured figure against its target (lower is better unless ``higher``; with
+    ``within``, the value must equal the target to that tolerance)."""
 
     name: str
     value: float
     target: float
     unit: str
     higher: bool = False
+    within: float | None = None
 
     @property
     def ok(self) -> bool:
+        if self.within is not None:
+            return abs(self.value - self.target) <= self.within
         return self.value >= self.target if self.higher else self.value <= self.target
 
     @property
@@ -61,12 +65,15 @@ class Figure:
         return self.value / self.target if self.target else float("inf")
 
     def line(self) -> str:
-        sign = ">=" if self.higher else "<="
+        if self.within is not None:
+            target = f"== {self.target:g} +/- {self.within:g}"
+        else:
+            target = f"{'>=' if self.higher else '<='} {self.target:g}"
         mark = "ok  " if self.ok else "MISS"
         ratio = f", ratio {self.ratio:.2f}" if self.target else ""
         return (
             f"{mark} {self.name:52s} {self.value:10.3f} {self.unit:6s} "
-            f"(target {sign} {self.target:g} {self.unit}{ratio})"
+            f"(target {target} {self.unit}{ratio})"
         )
 
 

@@ -37,7 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from tactar.bench._util import process_cpu_seconds
+from tactar.bench._result import BenchResult
+from tactar.bench._util import Figure, machine_reference_us, process_cpu_seconds
 
 _TOKEN = "bench-live-token-0"
 
@@ -258,6 +259,7 @@ def _pct(values: list[float]) -> dict[str, float]:
 class _Polls:
     health_ms: list[float] = field(default_factory=list)
     health_failures: int = 0
+    state_failures: int = 0
     health_ms_flood: list[float] = field(default_factory=list)
     sim: list[tuple[float, int]] = field(default_factory=list)
     states: list[dict[str, Any]] = field(default_factory=list)
@@ -288,10 +290,14 @@ def _poll(base: str, t0: float, load: LiveLoad, polls: _Polls, stop: threading.E
                 continue
             next_state = now + 0.25
             with contextlib.suppress(httpx.HTTPError, ValueError):
-                st = http.get("/api/state").json()
+                reply = http.get("/api/state")
+                if reply.status_code != 200:
+                    polls.state_failures += 1
+                    continue
+                st = reply.json()
                 polls.states.append({"t": now, **st})
                 arm = next(iter(st["arms"].values()), None)
-                if arm is not None:
+                if arm is not None and "time_ns" in arm:  # older servers do not say it
                     polls.sim.append((now, int(arm["time_ns"])))
                 labels = {c["client"] for c in st["clients"]}
                 if "never-reads" in labels:
@@ -303,10 +309,8 @@ def _poll(base: str, t0: float, load: LiveLoad, polls: _Polls, stop: threading.E
 # ------------------------------------------------------------------------ the run
 
 
-def run_live_benchmark(load: LiveLoad | None = None) -> dict[str, Any]:
-    """Run the load against a fresh ``tactar serve`` and return the figures."""
-    from tactar.bench._util import machine_reference_us
-
+def run(load: LiveLoad | None = None) -> BenchResult:
+    """Run the load against a fresh ``tactar serve``; the figures against their targets."""
     load = load or LiveLoad()
     reference_us = machine_reference_us()
     port = _free_port()
@@ -335,9 +339,8 @@ def run_live_benchmark(load: LiveLoad | None = None) -> dict[str, Any]:
         figures["server_log_tail"] = log_path.read_text()[-1500:]
     figures["load"] = asdict(load)
     figures["cpu_count"] = os.cpu_count()
-    figures["reference_cvtcolor_us"] = reference_us
     figures["targets"] = TARGETS
-    return figures
+    return _result(figures, load, reference_us)
 
 
 TARGETS = {
@@ -414,7 +417,7 @@ def _figures(results: dict[str, Any], polls: _Polls, load: LiveLoad, wall_s: flo
     main = [s for s in polls.states if s["t"] <= start + load.seconds + 1e-3]
     last = polls.states[-1] if polls.states else {}
     control = last.get("control", {})
-    deaths = sum(1 for s in polls.states if not s["control"]["alive"])
+    deaths = sum(1 for s in polls.states if not s.get("control", {}).get("alive", True))
     drops = ctrl.get("drops", [])
     main_end_t = load.warmup_s + load.seconds
     drops_main = [d for d in drops if d["t_s"] < main_end_t]
@@ -434,6 +437,9 @@ def _figures(results: dict[str, Any], polls: _Polls, load: LiveLoad, wall_s: flo
                     before_flood = c
     lost_in_flood = (controller_client.get("uplink_dropped", 0)
                      - before_flood.get("uplink_dropped", 0))
+    if "uplink_dropped" not in controller_client and polls.states:  # an older server
+        lost_in_flood = polls.states[-1].get("uplink_overflow", 0) - next(
+            (s.get("uplink_overflow", 0) for s in reversed(main)), 0)
     flooder = next((c for s in reversed(polls.states) for c in s["clients"]
                     if c["client"] == "flooder"), {})
     rates = [round(c / load.seconds, 1) for c in counts]
@@ -458,6 +464,7 @@ def _figures(results: dict[str, Any], polls: _Polls, load: LiveLoad, wall_s: flo
         "health_ms": _pct(polls.health_ms),
         "health_in_flood_ms": _pct(polls.health_ms_flood),
         "health_failures": polls.health_failures,
+        "state_failures": polls.state_failures,
         "flood": {**flood, "throttled_s": flooder.get("uplink_throttled_s"),
                   "flooder_dropped": flooder.get("uplink_dropped")},
         "flood_controller_frames_lost": lost_in_flood,
@@ -467,10 +474,8 @@ def _figures(results: dict[str, Any], polls: _Polls, load: LiveLoad, wall_s: flo
     }
 
 
-def figures_table(r: dict[str, Any]) -> list[Any]:
-    """The figures against their targets, for printing."""
-    from tactar.bench._util import Figure
-
+def _figure_table(r: dict[str, Any]) -> list[Figure]:
+    """The figures against their targets."""
     never = r["never_reader_dropped_s"]
     return [
         Figure("control-loop deaths", r["control_deaths"], 0, ""),
@@ -486,3 +491,31 @@ def figures_table(r: dict[str, Any]) -> list[Any]:
         Figure("client that never reads dropped after",
                float("inf") if never is None else never, 10.0, "s"),
     ]
+
+
+def _result(r: dict[str, Any], load: LiveLoad, reference_us: float) -> BenchResult:
+    flood = r["flood"]
+    notes = [
+        f"clutch drops {r['clutch_drops']} (+{r['clutch_drops_in_flood']} in the flood) "
+        f"{r['drop_faults']}; engaged {100 * r['engaged_fraction']:.1f}% of states; "
+        f"control stalls {r['control_stalls']}; echo round trip p50/p99 "
+        f"{r['echo_round_trip_ms'].get('p50')}/{r['echo_round_trip_ms'].get('p99')} ms; "
+        f"flood sent {flood.get('rate_hz')} msg/s"
+        + (f" until disconnected (code {flood['close_code']}) after "
+           f"{flood['closed_after_s']} s" if "closed_after_s" in flood else "")
+        + f"; server CPU {r['server_cpu_percent']:.0f}% of a core"
+    ]
+    if r["client_errors"]:
+        notes.append(f"client errors: {r['client_errors']}")
+    return BenchResult(
+        title=(
+            f"live-loop benchmark: tactar serve --task {load.task} (wrist camera + both pads per "
+            f"arm), 1 controller at {load.uplink_hz:g} Hz + {load.watchers} watchers (1 never "
+            f"reads) for {load.seconds:g} s, then a {load.flood_hz:g} Hz ping flood for "
+            f"{load.flood_s:g} s; {r['cpu_count']} cores"
+        ),
+        figures=_figure_table(r),
+        notes=notes,
+        data=r,
+        reference_us=reference_us,
+    )

@@ -7,11 +7,13 @@ flow RMS <= 0.1 px clean, <= 0.25 px degraded; 0 swaps at shear 1.5 pitch and tw
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 
+from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us, percentiles_ms, pin_one_core
 from tactar.tactile import MarkerTracker, TrackerConfig, load_profile
 from tactar.tactile._profile import SensorProfile
@@ -91,11 +93,10 @@ def evaluate(profile: SensorProfile, seq: SyntheticSequence) -> dict[str, float]
     }
 
 
-def run_tactile_benchmark(
-    *, frames: int = 400, real_video: Path | None = None
-) -> dict[str, object]:
-    """Measure and print the tactile figures; returns them as a dict."""
+def run(*, frames: int = 400, real_video: Path | None = None) -> BenchResult:
+    """Measure the tactile figures (one core)."""
     pinned = pin_one_core()
+    speed_us = machine_reference_us()  # before the load: how fast this machine is now
     profile = load_profile("gelsight-mini")
     assert profile.markers is not None
     pitch = profile.markers.pitch_px
@@ -176,25 +177,32 @@ def run_tactile_benchmark(
         )
     results["identity"] = identity
 
-    speed_us = machine_reference_us()
-    results["reference_cvtcolor_us"] = speed_us
-    print(f"tactile benchmark: gelsight-mini 320x240, 63 markers, one core ({pinned})")
-    print(
-        f"  machine speed reference: cv2.cvtColor BGR->grey 320x240 = {speed_us:.1f} us "
-        "(compare figures across machines with this)"
-    )
-    for f in figures:
-        print("  " + f.line())
-    print(
-        "  reference: GelSight find_marker 0.2-0.3 ms all found, 5-40 ms with 3-6 missing; "
+    notes = [
+        "reference: GelSight find_marker 0.2-0.3 ms all found, 5-40 ms with 3-6 missing; "
         "the paper's tracking ~10 ms"
-    )
+    ]
     video = real_video or REAL_VIDEO
     if video.is_file():
-        results["real"] = real_video_summary(video)
-    results["figures"] = [f.__dict__ | {"ok": f.ok, "ratio": f.ratio} for f in figures]
-    results["all_ok"] = all(f.ok for f in figures)
-    return results
+        summary = real_video_summary(video)
+        results["real"] = summary
+        notes.append(
+            f"real GelSight Mini video: {summary['frames']} frames, {summary['markers']} "
+            f"markers, {summary['frames_per_s']:.0f} frames/s, max flow "
+            f"{summary['max_flow_px']:.1f} px, mean flow at rest before "
+            f"{summary['rest_start_mean_px']:.2f} px / after {summary['rest_end_mean_px']:.2f} px, "
+            f"{summary['missing_fraction']:.1%} marker-frames missing"
+        )
+    results["cpu_count"] = os.cpu_count()
+    return BenchResult(
+        title=(
+            f"tactile benchmark: gelsight-mini 320x240, 63 markers, {frames} frames per timing "
+            f"run, one core ({pinned}) of {os.cpu_count()} cores"
+        ),
+        figures=figures,
+        notes=notes,
+        data=results,
+        reference_us=speed_us,
+    )
 
 
 def real_video_summary(path: Path) -> dict[str, float]:
@@ -213,11 +221,4 @@ def real_video_summary(path: Path) -> dict[str, float]:
         "rest_end_mean_px": float(mag[-5:].mean()),
         "missing_fraction": float((~result.valid).mean()),
     }
-    print(
-        f"  real GelSight Mini video: {summary['frames']} frames, {summary['markers']} markers, "
-        f"{summary['frames_per_s']:.0f} frames/s, max flow {summary['max_flow_px']:.1f} px, "
-        f"mean flow at rest before {summary['rest_start_mean_px']:.2f} px / after "
-        f"{summary['rest_end_mean_px']:.2f} px, "
-        f"{summary['missing_fraction']:.1%} marker-frames missing"
-    )
     return summary

@@ -10,17 +10,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tactar.geometry import Transform
+from tactar.tactile.field import heat_rgb
 
 FORCE_M_PER_N = 0.005
 
 
 def heat_colors(heat: NDArray[np.floating]) -> NDArray[np.uint8]:
-    """(N,) in [0, 1] -> (N, 3) RGB uint8, blue -> green -> red."""
-    h = np.clip(np.asarray(heat, dtype=np.float64), 0.0, 1.0)
-    r = np.clip(2 * h - 1, 0, 1)
-    b = np.clip(1 - 2 * h, 0, 1)
-    g = 1 - r - b
-    return (np.stack([r, g, b], axis=1) * 255).astype(np.uint8)
+    """(N,) in [0, 1] -> (N, 3) RGB uint8: the arrows' one colour map."""
+    return np.round(heat_rgb(heat) * 255).astype(np.uint8)
 
 
 class ArmView:

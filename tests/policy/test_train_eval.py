@@ -219,9 +219,9 @@ def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
 
 
 def test_policy_benchmark_reports_its_figures() -> None:
-    from tactar.policy.bench import run_policy_benchmark
+    from tactar.bench.policy import run
 
-    r = run_policy_benchmark(plans=2, acts=8, train_steps=1)
+    r = run(plans=2, acts=8, train_steps=1).data
     for name in ("tactile", "tactile+camera"):
         f = r[name]
         assert f["plan_ms"]["p50"] > 0 and f["act_ms"]["p50"] > 0

@@ -163,8 +163,8 @@ def test_a_stalled_socket_gets_drops_while_others_stay_live(tmp_path: Path) -> N
 def test_tracking_in_a_worker_process_streams_arrows(tmp_path: Path) -> None:
     import functools
 
+    from tactar.bench.server import _SyntheticTactileSource
     from tactar.server import ProcessTactileFeed
-    from tactar.server.bench import _SyntheticTactileSource
     from tactar.tactile import load_profile
 
     profile = load_profile("gelsight-mini")

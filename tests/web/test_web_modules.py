@@ -173,3 +173,14 @@ def test_calibration_drag_is_translation_plus_yaw(mod_page):
     msg = m.uplink_adapter.validate_json(out["sent"][0])
     assert isinstance(msg, m.CalibrationMsg) and msg.action == "set"
     assert math.isclose(msg.T_xr_world.position[2], -0.1, abs_tol=1e-6)
+
+
+def test_the_page_colours_arrows_with_the_python_colour_map(mod_page):
+    """One colour map: the page, the preview and the recorded Foxglove arrows agree."""
+    from tactar.tactile.field import heat_rgb
+
+    heat = np.linspace(-0.2, 1.2, 57)
+    page = js(mod_page, """
+        return arg.map((t) => { const c = [0, 0, 0]; A.lengthColor(t, c, 0); return c; });
+    """, heat.tolist())
+    np.testing.assert_allclose(np.asarray(page), heat_rgb(heat), atol=1e-6)

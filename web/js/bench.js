@@ -1,4 +1,4 @@
-// Synthetic server traffic for the benchmark (tactar/web_bench.py): a rig of arms with one
+// Synthetic server traffic for the benchmark (tactar/bench/web.py): a rig of arms with one
 // optical sensor each plus the wrench stream, and a cycle of prebuilt `state` messages and
 // arrow frames. `feed()` hands the next ones to the app exactly as the socket handlers do,
 // so the measured per-frame work is the real apply path.

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import http.server
+import os
 import shutil
 import tempfile
 import threading
@@ -25,11 +26,13 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
-from tactar.bench._util import Figure
+from tactar.bench._result import BenchResult
+from tactar.bench._util import Figure, machine_reference_us
 from tactar.errors import TactarError
 
-WEB_DIR = Path(__file__).resolve().parents[1] / "web"
+WEB_DIR = Path(__file__).resolve().parents[2] / "web"
 CHROMIUM_ARGS = (
     "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -239,17 +242,18 @@ def _uplink_phase(browser, duration_s: float) -> dict[str, object]:
     }
 
 
-def run_web_benchmark(*, duration_s: float = 5.0, uplink: bool = True,
-                      heap_round_frames: int = HEAP_ROUND_FRAMES, web_dir: Path = WEB_DIR,
-                      browser=None) -> dict[str, object]:
-    """Measure and print the WebXR page figures; returns them as a dict.
+def run(*, duration_s: float = 5.0, uplink: bool = True,
+        heap_round_frames: int = HEAP_ROUND_FRAMES, web_dir: Path = WEB_DIR,
+        browser=None) -> BenchResult:
+    """Measure the WebXR page figures.
 
     ``duration_s``: length of each measured run (render loop, uplink);
     ``heap_round_frames``: applies between two garbage collections per heap round;
     ``browser``: a Playwright (sync) Chromium browser to reuse; by default one is launched.
     """
     chromium = _check_ready(web_dir)
-    results: dict[str, object] = {}
+    reference_us = machine_reference_us()  # before the load: how fast this machine is now
+    results: dict[str, Any] = {}
 
     def measure(b) -> None:
         with _static_server(web_dir) as base:
@@ -281,24 +285,29 @@ def run_web_benchmark(*, duration_s: float = 5.0, uplink: bool = True,
         Figure(f"heap retained per applied frame (GC, {heap_round_frames} frames)",
                work["heap_retained_bytes_per_frame"], HEAP_GROWTH_TARGET_BYTES_PER_FRAME, "B"),
     ]
-    print(f"web page benchmark ({work['xr_frames']} XR frames at {work['xr_fps']:.0f} fps in "
-          f"headless Chromium; timer {'precise' if work['precise_timer'] else 'coarse'})")
-    for f in figures:
-        print(f.line())
-    print(f"     per-frame apply p99 {loop['p99']:.3f} ms, whole frame JS p99 "
-          f"{work['frame_js_in_loop_ms']['p99']:.3f} ms, arrows drawn {work['arrows_drawn']}")
-    print(f"     heap after GC over the {work['xr_frames']}-frame render run: "
-          f"{work['heap_growth_in_loop_bytes'] / 1024:+.1f} KiB (three.js / IWER / JIT warm-up)")
+    notes = [
+        f"per-frame apply p99 {loop['p99']:.3f} ms, whole frame JS p99 "
+        f"{work['frame_js_in_loop_ms']['p99']:.3f} ms, arrows drawn {work['arrows_drawn']}",
+        f"heap after GC over the {work['xr_frames']}-frame render run: "
+        f"{work['heap_growth_in_loop_bytes'] / 1024:+.1f} KiB (three.js / IWER / JIT warm-up)",
+    ]
     if uplink:
         up = results["uplink"]
         for label, key in (("uplink msgs sent by the page per XR frame", "sent_per_frame"),
                            ("uplink msgs received by the server per XR frame",
                             "server_received_per_frame")):
-            v = up[key]
-            mark = "ok  " if abs(v - 1.0) < 0.02 else "MISS"
-            print(f"{mark} {label:52s} {v:10.3f} {'msg':6s} (target == 1)")
-        print(f"     uplink sustained at {up['uplink_hz']:.1f} msg/s for {up['xr_fps']:.1f} XR "
-              f"frames/s (rig: {up['rig']})")
-    results["figures"] = {f.name: {"value": f.value, "target": f.target, "unit": f.unit,
-                                   "ok": f.ok} for f in figures}
-    return results
+            figures.append(Figure(label, up[key], 1.0, "msg", within=0.02))
+        notes.append(f"uplink sustained at {up['uplink_hz']:.1f} msg/s for {up['xr_fps']:.1f} XR "
+                     f"frames/s (rig: {up['rig']})")
+    results["cpu_count"] = os.cpu_count()
+    return BenchResult(
+        title=(
+            f"web page benchmark: WebXR page in headless Chromium, {duration_s:g} s per run "
+            f"({work['xr_frames']} XR frames at {work['xr_fps']:.0f} fps; timer "
+            f"{'precise' if work['precise_timer'] else 'coarse'}); {os.cpu_count()} cores"
+        ),
+        figures=figures,
+        notes=notes,
+        data=results,
+        reference_us=reference_us,
+    )

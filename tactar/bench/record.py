@@ -10,6 +10,7 @@ zarr at 24 Hz. Target: >= 20x real time per core (episode seconds / export CPU s
 
 from __future__ import annotations
 
+import os
 import tempfile
 import threading
 import time
@@ -19,6 +20,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from tactar.bench._result import BenchResult
+from tactar.bench._util import Figure, machine_reference_us
 from tactar.geometry import Transform, quat_from_axis_angle
 from tactar.record._recorder import Recorder, RecorderConfig, SensorInfo
 from tactar.robot import ArmState
@@ -241,16 +244,40 @@ def bench_export(seconds: float = 30.0) -> dict[str, Any]:
     }
 
 
-def run_record_benchmark(
-    *, duration_s: float = 10.0, export_seconds: float = 30.0
-) -> dict[str, Any]:
-    """Both benchmarks; prints a short table and returns the figures."""
+def run(*, duration_s: float = 10.0, export_seconds: float = 30.0) -> BenchResult:
+    """Both benchmarks: recording drops and writer CPU, then the export speed."""
+    reference_us = machine_reference_us()  # before the load: how fast this machine is now
     results = {**bench_recording(duration_s), **bench_export(export_seconds)}
     results["record_ok"] = (
         results["record_dropped"] == 0
         and results["record_writer_cpu_fraction"] <= TARGET_WRITER_CPU
     )
     results["export_ok"] = results["export_realtime_per_core"] >= TARGET_EXPORT_RT
-    for k, v in results.items():
-        print(f"{k:32s} {v}")
-    return results
+    results["cpu_count"] = os.cpu_count()
+    figures = [
+        Figure("recording: dropped messages", results["record_dropped"], 0, "msgs"),
+        Figure("recording: writer thread CPU", 100 * results["record_writer_cpu_fraction"],
+               100 * TARGET_WRITER_CPU, "%"),
+        Figure("export to zarr: episode seconds per export CPU second",
+               results["export_realtime_per_core"], TARGET_EXPORT_RT, "x", higher=True),
+    ]
+    notes = [
+        f"recording: {results['record_messages']} messages in {results['record_duration_s']} s "
+        f"({results['record_messages_per_s']} msg/s, {results['record_mb_per_s']} MB/s); "
+        f"whole process CPU {100 * results['record_process_cpu_fraction']:.0f}% of a core",
+        f"export: {results['export_episode_s']} s episode, {results['export_steps']} steps in "
+        f"{results['export_wall_s']} s wall / {results['export_cpu_s']} s CPU "
+        f"({results['export_realtime_wall']}x real time on the wall clock)",
+    ]
+    return BenchResult(
+        title=(
+            f"record benchmark: 2 tactile sensors (markers + arrows + JPEG) and 2 JPEG cameras "
+            f"640x480 at 30 Hz, 1 arm at 120 Hz for {duration_s:g} s; zarr export at 24 Hz of "
+            f"a {export_seconds:g} s episode (1 camera 320x240, 2 sensors, 1 arm); "
+            f"{os.cpu_count()} cores"
+        ),
+        figures=figures,
+        notes=notes,
+        data=results,
+        reference_us=reference_us,
+    )

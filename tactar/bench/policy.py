@@ -14,18 +14,23 @@ from typing import Any
 import numpy as np
 import torch
 
+from tactar.bench._result import BenchResult
+from tactar.bench._util import Figure, machine_reference_us
 from tactar.policy._data import FeatureSpec, Normalizer, WindowSpec
 from tactar.policy._policy import ModelConfig, Observation, PolicyMeta, RDPPolicy, build_model
+from tactar.schema import Key, dataset_key, stream_name
 
 
 def _meta(cameras: bool, model: ModelConfig) -> PolicyMeta:
-    sensors = ("main_gelsight_mini", "main_mctac_5x5")
-    emb = tuple(f"{s}_marker_offset_emb" for s in sensors)
+    sensors = (stream_name("main/gelsight-mini"), stream_name("main/mctac-5x5"))
+    emb = tuple(dataset_key(Key.MARKER_OFFSET_EMB, s) for s in sensors)
     features = FeatureSpec(
         arms=("main",),
-        proprio=("main_robot_tcp_pose", "main_robot_gripper_width", "main_robot_tcp_wrench", *emb),
-        feedback=emb, cameras=("main_wrist_img",) if cameras else (), sensors=sensors,
-        rate_hz=24.0)
+        proprio=(dataset_key(Key.ROBOT_TCP_POSE, "main"),
+                 dataset_key(Key.ROBOT_GRIPPER_WIDTH, "main"),
+                 dataset_key(Key.ROBOT_TCP_WRENCH, "main"), *emb),
+        feedback=emb, cameras=(dataset_key(Key.IMAGE, "main/wrist"),) if cameras else (),
+        sensors=sensors, rate_hz=24.0)
     window = WindowSpec()
 
     def unit(n: int) -> Normalizer:
@@ -42,8 +47,9 @@ def _meta(cameras: bool, model: ModelConfig) -> PolicyMeta:
 
 def _observation(meta: PolicyMeta, rng: np.random.Generator) -> Observation:
     pose = np.array([0.5, 0.0, 0.3, 1, 0, 0, 0, -1, 0], np.float64)
-    values: dict[str, Any] = {"main_robot_tcp_pose": pose, "main_robot_gripper_width": [0.04],
-                              "main_robot_tcp_wrench": rng.normal(size=6)}
+    values: dict[str, Any] = {dataset_key(Key.ROBOT_TCP_POSE, "main"): pose,
+                              dataset_key(Key.ROBOT_GRIPPER_WIDTH, "main"): [0.04],
+                              dataset_key(Key.ROBOT_TCP_WRENCH, "main"): rng.normal(size=6)}
     for key in meta.features.feedback:
         values[key] = rng.normal(size=15)
     images = {k: rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)
@@ -55,9 +61,10 @@ def _percentiles(ms: list[float]) -> dict[str, float]:
     return {"p50": float(np.median(ms)), "p99": float(np.percentile(ms, 99))}
 
 
-def run_policy_benchmark(*, plans: int = 30, acts: int = 300, train_steps: int = 20,
-                         device: str = "cpu") -> dict[str, Any]:
+def run(*, plans: int = 30, acts: int = 300, train_steps: int = 20,
+        device: str = "cpu") -> BenchResult:
     """Figures per configuration (without / with a wrist camera)."""
+    reference_us = machine_reference_us()  # before the load: how fast this machine is now
     rng = np.random.default_rng(0)
     results: dict[str, Any] = {"torch_threads": torch.get_num_threads(),
                                "cpu_count": os.cpu_count(), "device": device}
@@ -83,7 +90,31 @@ def run_policy_benchmark(*, plans: int = 30, acts: int = 300, train_steps: int =
         results[name] = {"plan_ms": _percentiles(plan_ms), "act_ms": _percentiles(act_ms),
                          "train_steps_per_s": _train_speed(model, meta, train_steps, device),
                          "parameters": sum(p.numel() for p in model.parameters())}
-    return results
+    figures: list[Figure] = []
+    notes: list[str] = []
+    for name in ("tactile", "tactile+camera"):
+        f = results[name]
+        figures += [
+            Figure(f"{name}: slow policy (plan a chunk), p50", f["plan_ms"]["p50"], 100.0, "ms"),
+            Figure(f"{name}: fast policy (one action), p50", f["act_ms"]["p50"], 1.0, "ms"),
+            Figure(f"{name}: fast policy (one action), p99", f["act_ms"]["p99"], 1.0, "ms"),
+        ]
+        speed = f["train_steps_per_s"]
+        notes.append(
+            f"{name}: {f['parameters']:,} parameters; training at batch 64: tokenizer "
+            f"{speed['tokenizer']:.0f} steps/s, slow policy {speed['diffusion']:.1f} steps/s"
+        )
+    notes.append("reference: the paper on an RTX 4090: slow policy 100 ms, fast policy < 1 ms")
+    return BenchResult(
+        title=(
+            f"policy benchmark: default-size networks, 1 arm, 2 tactile sensors; {device}, "
+            f"{results['torch_threads']} torch threads on {results['cpu_count']} cores"
+        ),
+        figures=figures,
+        notes=notes,
+        data=results,
+        reference_us=reference_us,
+    )
 
 
 def _train_speed(model: Any, meta: PolicyMeta, steps: int, device: str) -> dict[str, float]:

@@ -17,12 +17,14 @@ contacts, the wrench and the gel fields are all exercised.
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any
 
 import numpy as np
 
-from tactar.bench._util import Figure, pin_one_core
+from tactar.bench._result import BenchResult, print_result
+from tactar.bench._util import Figure, machine_reference_us, pin_one_core
 from tactar.sim._robot import SimRobot
 from tactar.sim._run import SimRunConfig, run_sim
 from tactar.sim._tactile import SimTactileSensor
@@ -55,15 +57,15 @@ def _tactile_timing(frames: int = 200) -> dict[str, tuple[float, float]]:
     return out
 
 
-def run_sim_benchmark(*, seconds: float = 8.0, all_variations: bool = False) -> dict[str, Any]:
-    """Measure and print the simulator figures; returns them as a dict.
+def run(*, seconds: float = 8.0, all_variations: bool = False) -> BenchResult:
+    """Measure the simulator figures (one core).
 
     Args:
         seconds: simulated seconds of each real-time-factor run.
         all_variations: also score the experts under both perturbations (slower).
     """
     pinned = pin_one_core()
-    print(f"simulator benchmark ({pinned})")
+    reference_us = machine_reference_us()  # before the load: how fast this machine is now
     figures: list[Figure] = []
     results: dict[str, Any] = {"pinned": pinned}
 
@@ -145,19 +147,27 @@ def run_sim_benchmark(*, seconds: float = 8.0, all_variations: bool = False) -> 
         )
     results["expert_scores"] = scores
 
-    for f in figures:
-        print(f.line())
-    print(
-        f"  physics + IK + wrench only: {bare.real_time_factor:.1f}x real time; "
-        f"tactile p99 " + ", ".join(f"{k} {v:.2f} ms" for k, v in results["tactile_p99_ms"].items())
-    )
+    notes = [
+        f"physics + IK + wrench only: {bare.real_time_factor:.1f}x real time; "
+        "tactile p99 " + ", ".join(f"{k} {v:.2f} ms" for k, v in results["tactile_p99_ms"].items())
+    ]
     if all_variations:
         for task, by_var in scores.items():
-            print(f"  {task}: " + ", ".join(f"{v} {s:.2f}" for v, s in by_var.items()))
-    results["figures"] = [f.__dict__ | {"ok": f.ok, "ratio": f.ratio} for f in figures]
-    results["all_ok"] = all(f.ok for f in figures)
-    return results
+            notes.append(f"{task}: " + ", ".join(f"{v} {s:.2f}" for v, s in by_var.items()))
+    results["cpu_count"] = os.cpu_count()
+    return BenchResult(
+        title=(
+            f"simulator benchmark: scripted wipe, 1 arm + 2 tactile pads, {seconds:g} simulated "
+            "s per run; expert scores on peel, wipe, lift"
+            f"{' (all variations)' if all_variations else ''}; one core ({pinned}) of "
+            f"{os.cpu_count()} cores"
+        ),
+        figures=figures,
+        notes=notes,
+        data=results,
+        reference_us=reference_us,
+    )
 
 
 if __name__ == "__main__":
-    run_sim_benchmark(all_variations=True)
+    print_result(run(all_variations=True), as_json=False)

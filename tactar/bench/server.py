@@ -34,7 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from tactar.bench._util import process_cpu_seconds
+from tactar.bench._result import BenchResult, print_result
+from tactar.bench._util import Figure, machine_reference_us, process_cpu_seconds
 from tactar.camera import Frame, FrameSource
 
 _NS = 1_000_000_000
@@ -358,7 +359,7 @@ async def _load(port: int, token: str, pid: int, opts: dict[str, Any]) -> dict[s
     }
 
 
-def run_server_benchmark(
+def run(
     *,
     duration_s: float = 8.0,
     warmup_s: float = 2.0,
@@ -372,8 +373,8 @@ def run_server_benchmark(
     slow_read_s: float = 0.1,
     switch_interval_s: float | None = None,
     tracking_process: bool = True,
-) -> dict[str, Any]:
-    """Run the load and return the figures (see the module docstring) and the targets."""
+) -> BenchResult:
+    """Run the load; the figures (see the module docstring) against their targets."""
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="tactar-bench-") as tmp:
@@ -383,8 +384,6 @@ def run_server_benchmark(
                     slow_read_s=slow_read_s, switch_interval_s=switch_interval_s,
                     tracking_process=tracking_process,
                     calibration_dir=tmp)
-        from tactar.bench._util import machine_reference_us
-
         reference_us = machine_reference_us()  # before the load: how fast this machine is now
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
@@ -394,26 +393,51 @@ def run_server_benchmark(
             if not parent.poll(120):
                 raise RuntimeError("benchmark server did not start")
             info = parent.recv()
-            figures = asyncio.run(_load(info["port"], info["token"], info["pid"], opts))
+            r = asyncio.run(_load(info["port"], info["token"], info["pid"], opts))
         finally:
             if proc.is_alive():
                 parent.send("stop")
             proc.join(timeout=20)
             if proc.is_alive():
                 proc.terminate()
-    lat = figures["arrow_latency_ms"]
-    figures["targets"] = {
+    lat = r["arrow_latency_ms"]
+    r["targets"] = {
         "arrow_latency_p50_ms": 3.0,
         "arrow_latency_p99_ms": 10.0,
         "p50_ratio": round(lat.get("p50", float("nan")) / 3.0, 3),
         "p99_ratio": round(lat.get("p99", float("nan")) / 10.0, 3),
     }
-    figures["load"] = {k: v for k, v in opts.items() if k != "calibration_dir"}
-    figures["cpu_count"] = os.cpu_count()
-    figures["reference_cvtcolor_us"] = reference_us
-    figures["loadavg_1min"] = round(os.getloadavg()[0], 2)  # other work on the machine
-    return figures
+    r["load"] = {k: v for k, v in opts.items() if k != "calibration_dir"}
+    r["cpu_count"] = os.cpu_count()
+    r["loadavg_1min"] = round(os.getloadavg()[0], 2)  # other work on the machine
+    rates, nan = r["viewer_rates_hz"], float("nan")
+    figures = [
+        Figure("sensor frame captured -> arrows received, p50", lat.get("p50", nan), 3.0, "ms"),
+        Figure("sensor frame captured -> arrows received, p99", lat.get("p99", nan), 10.0, "ms"),
+        Figure("uplink applied", r["uplink_applied_hz"], 119.0, "Hz", higher=True),
+        Figure("fast viewer state rate", rates["state"], 59.0, "Hz", higher=True),
+        Figure("largest send backlog of a fast client", r["max_pending"]["fast"], 2, "msgs"),
+    ]
+    notes = [
+        f"transport only (packed -> received) p50 "
+        f"{r['arrow_transport_ms'].get('p50', nan):.2f} ms; round trip p50 "
+        f"{r['rtt_ms'].get('p50', nan):.2f} ms; slow client: {r['slow_client_dropped']} frames "
+        f"dropped, backlog {r['max_pending']['slow']}; server CPU "
+        f"{r['server_cpu_percent']:.0f}% of a core"
+    ]
+    slow = "1 slow" if slow_viewer else "none slow"
+    return BenchResult(
+        title=(
+            f"server benchmark: 1 controller at {uplink_hz:g} Hz + {viewers} viewers ({slow}), "
+            f"{sensors} tactile sensors and {cameras} cameras at {rate_hz:g} Hz, simulated arm; "
+            f"{r['cpu_count']} cores, load average {r['loadavg_1min']}"
+        ),
+        figures=figures,
+        notes=notes,
+        data=r,
+        reference_us=reference_us,
+    )
 
 
 if __name__ == "__main__":
-    print(json.dumps(run_server_benchmark(), indent=2))
+    print_result(run(), as_json=True)
