@@ -16,8 +16,16 @@ import torch
 
 from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us
-from tactar.policy._data import FeatureSpec, Normalizer, WindowSpec
-from tactar.policy._policy import ModelConfig, Observation, PolicyMeta, RDPPolicy, build_model
+from tactar.policy import (
+    FeatureSpec,
+    ModelConfig,
+    Normalizer,
+    Observation,
+    PolicyMeta,
+    RDPPolicy,
+    WindowSpec,
+    build_model,
+)
 from tactar.schema import Key, dataset_key, stream_name
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us
 from tactar.geometry import Transform, quat_from_axis_angle
-from tactar.record._recorder import Recorder, RecorderConfig, SensorInfo
+from tactar.record import Recorder, RecorderConfig, SensorInfo
 from tactar.robot import ArmState
 from tactar.tactile import MarkerFrame, MarkerTracker, load_profile, marker_arrows
 from tactar.tactile.synth import synthetic_sequence

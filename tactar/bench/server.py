@@ -134,11 +134,15 @@ def _server_process(conn: Any, opts: dict[str, Any]) -> None:
     if opts.get("switch_interval_s"):
         sys.setswitchinterval(opts["switch_interval_s"])
     logging.getLogger("tactar").setLevel(logging.ERROR)  # the figures say what happened
-    from tactar.server._rig import CameraFeed, Rig, TactileFeed
-    from tactar.server._run import ServerThread
-    from tactar.server._settings import ServeSettings
-    from tactar.server._tracking_process import ProcessTactileFeed
-    from tactar.tactile._profile import load_profile
+    from tactar.server import (
+        CameraFeed,
+        ProcessTactileFeed,
+        Rig,
+        ServerThread,
+        ServeSettings,
+        TactileFeed,
+    )
+    from tactar.tactile import load_profile
 
     robot = _make_robot()
     rate = float(opts["rate_hz"])

@@ -25,11 +25,8 @@ import numpy as np
 
 from tactar.bench._result import BenchResult, print_result
 from tactar.bench._util import Figure, machine_reference_us, pin_one_core
-from tactar.sim._robot import SimRobot
-from tactar.sim._run import SimRunConfig, run_sim
-from tactar.sim._tactile import SimTactileSensor
-from tactar.sim.tasks import VARIATIONS, make_task
-from tactar.sim.tasks._base import EXPERT_HZ
+from tactar.sim import SimRobot, SimRunConfig, SimTactileSensor, run_sim
+from tactar.sim.tasks import EXPERT_HZ, VARIATIONS, make_task
 
 
 def _tactile_timing(frames: int = 200) -> dict[str, tuple[float, float]]:

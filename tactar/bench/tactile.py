@@ -15,8 +15,7 @@ import numpy as np
 
 from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us, percentiles_ms, pin_one_core
-from tactar.tactile import MarkerTracker, TrackerConfig, load_profile
-from tactar.tactile._profile import SensorProfile
+from tactar.tactile import MarkerTracker, SensorProfile, TrackerConfig, load_profile
 from tactar.tactile.synth import SyntheticSequence, TactileImageRenderer, synthetic_sequence
 
 REAL_VIDEO = (

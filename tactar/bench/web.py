@@ -168,7 +168,7 @@ def _still_rig():
     from tactar.geometry import Transform
     from tactar.robot import ArmState, Robot
     from tactar.server import Rig
-    from tactar.tactile._profile import load_profile
+    from tactar.tactile import load_profile
 
     class StillArm(Robot):
         def __init__(self) -> None:

@@ -67,7 +67,7 @@ def register(app: typer.Typer) -> None:
                 "live recording runs inside `tactar serve` (A starts/stops, B discards); "
                 "use `tactar record --sim --task wipe --scripted` for simulated demonstrations"
             )
-        from tactar.record._sim import SimRecordConfig, record_sim_episodes
+        from tactar.record import SimRecordConfig, record_sim_episodes
 
         def done(info) -> None:  # type: ignore[no-untyped-def]
             if not as_json:
@@ -111,7 +111,7 @@ def register(app: typer.Typer) -> None:
         as_json: JsonOpt = False,
     ) -> None:
         """Table of episodes: episode, duration, task, sensors, label, size."""
-        from tactar.record._summary import list_recordings
+        from tactar.record import list_recordings
 
         rows = list_recordings(folder)
         if as_json:
@@ -155,9 +155,7 @@ def register(app: typer.Typer) -> None:
         The paper's data-quality measure: the rolling standard deviation of the contact
         force over a window of 10 steps, printed and plotted to a PNG.
         """
-        from tactar.record import load_episode
-        from tactar.record._quality import force_stability, plot_force_stability
-        from tactar.record._summary import topic_counts
+        from tactar.record import force_stability, load_episode, plot_force_stability, topic_counts
 
         ep = load_episode(file, images=False)
         stab = force_stability(ep, arm, rate_hz=rate, window=window)

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 if TYPE_CHECKING:
-    from tactar.server._tls import CertificatePaths
+    from tactar.server import CertificatePaths
 
 
 def serve_command(
@@ -43,8 +43,7 @@ def serve_command(
     no_qr: Annotated[bool, typer.Option("--no-qr", help="do not draw the QR code")] = False,
 ) -> None:
     """Start the teleoperation server and print the URL to open on the Quest 3."""
-    from tactar.server import load_settings, serve
-    from tactar.server._banner import banner
+    from tactar.server import banner, load_settings, serve
 
     settings = load_settings(
         config,

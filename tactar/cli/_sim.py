@@ -80,7 +80,7 @@ def register(app: typer.Typer) -> None:
         cup: CupOpt = "soft",
     ) -> None:
         """Open the task in the MuJoCo viewer (needs a display)."""
-        from tactar.sim._view import view_task
+        from tactar.sim import view_task
 
         view_task(task, variation=variation, scripted=scripted, seed=seed, cup=cup)
 

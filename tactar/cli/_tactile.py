@@ -85,12 +85,14 @@ def pca_fit(
     seed: int = 0,
 ) -> None:
     """Fit the tactile PCA embedding on marker flow."""
+    from tactar.record import episode_marker_flows
     from tactar.tactile import load_profile
     from tactar.tactile.pca import fit_pca, plot_reconstruction
     from tactar.tactile.training_data import collect_flows
 
     profile = load_profile(sensor)
-    flows = collect_flows(profile, inputs or [], synthetic_sequences=synthetic, seed=seed)
+    flows = collect_flows(profile, inputs or [], synthetic_sequences=synthetic, seed=seed,
+                          recordings=episode_marker_flows)
     pca = fit_pca(flows, n_components=d, sensor=profile.name)
     out = out or Path("calibration/pca") / f"{profile.name}.npz"
     pca.save(out)

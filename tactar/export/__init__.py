@@ -5,7 +5,6 @@ zarr format 2 (``data/<key>`` time-first, ``meta/episode_ends``), every stream r
 onto one timeline by timestamp. docs/data.md lists the keys, shapes, units and frames.
 """
 
-from tactar.export._align import StreamGaps, timeline_ns
 from tactar.export._zarr import (
     EpisodeReport,
     ExportConfig,
@@ -15,6 +14,7 @@ from tactar.export._zarr import (
     export_zarr,
     find_episodes,
 )
+from tactar.schema import StreamGaps, timeline_ns
 
 __all__ = [
     "EpisodeReport",

@@ -22,18 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tactar.errors import InputError
-from tactar.export._align import (
-    hold_index,
-    interpolate,
-    interpolate_quat,
-    nearest_index,
-    stream_gaps,
-    timeline_ns,
-)
-from tactar.record._episode import Episode, load_episode
-from tactar.record._errors import BadRecordingError
-from tactar.record._file import PART_SUFFIX
-from tactar.record._mcapio import ReadResult, check_file, is_complete, salvage_records
+from tactar.record import PART_SUFFIX, BadRecordingError, Episode, episode_topics, load_episode
 from tactar.schema import (
     ACTION_KEY,
     TIMESTAMP_KEY,
@@ -41,9 +30,15 @@ from tactar.schema import (
     Stream,
     TopicName,
     dataset_key,
+    hold_index,
+    interpolate,
+    interpolate_quat,
     is_image_key,
+    nearest_index,
     parse_topic,
     pose9,
+    stream_gaps,
+    timeline_ns,
 )
 
 FORMAT = "tactar-replay/1"
@@ -108,7 +103,7 @@ class EpisodeReport:
         duration_s: exported span.
         trimmed_s: recorded time left out at the start and end (a stream started later
             or stopped earlier than the others).
-        gaps: per stream, see :class:`tactar.export._align.StreamGaps`.
+        gaps: per stream, see :class:`tactar.schema.StreamGaps`.
         salvaged: read from an unfinished file up to its last complete chunk.
         note: why it was skipped, or what was filled in.
     """
@@ -220,20 +215,7 @@ def describe_stream(s: TopicName) -> str:
 
 def episode_streams(path: Path) -> set[TopicName]:
     """The exportable streams of a file (arm states, commands, markers, cameras)."""
-    from mcap.reader import SeekingReader
-    from mcap.records import Channel
-
-    check_file(path)
-    if is_complete(path):
-        with open(path, "rb") as fh:
-            summary = SeekingReader(fh).get_summary()
-        assert summary is not None
-        counts = summary.statistics.channel_message_counts if summary.statistics else {}
-        topics = [c.topic for cid, c in summary.channels.items() if counts.get(cid, 1) > 0]
-        return _streams_of_topics(topics)
-    result = ReadResult()
-    topics = [r.topic for r in salvage_records(path, result) if isinstance(r, Channel)]
-    return _streams_of_topics(topics)
+    return _streams_of_topics(episode_topics(path))
 
 
 # --------------------------------------------------------------------------- episode

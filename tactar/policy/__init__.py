@@ -15,6 +15,7 @@ from tactar.policy._policy import (
     PolicyMeta,
     RDPModel,
     RDPPolicy,
+    build_model,
     load_checkpoint,
     save_checkpoint,
 )
@@ -39,6 +40,7 @@ __all__ = [
     "TrainConfig",
     "TrainResult",
     "WindowSpec",
+    "build_model",
     "evaluate_in_sim",
     "load_checkpoint",
     "save_checkpoint",

@@ -116,7 +116,7 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
     from tqdm import tqdm
 
     import tactar.sim  # noqa: F401  - sets MUJOCO_GL before mujoco loads
-    from tactar.record._sim import stream_names
+    from tactar.record import stream_names
     from tactar.sim import open_episode
 
     policy = RDPPolicy.load(config.checkpoint, device=config.device)
@@ -176,8 +176,7 @@ class _PolicyDriver:
 
 def _run_episode(ep: Any, policy: RDPPolicy, readings: _SimReadings, config: EvalConfig,
                  seed: int) -> tuple[EpisodeScore, RunnerStats]:
-    from tactar.record._hooks import RecordingRobot
-    from tactar.record._sim import record_loop, sim_recorder
+    from tactar.record import RecordingRobot, record_loop, sim_recorder
 
     task = ep.task
     seconds = config.seconds if config.seconds is not None else task.default_seconds

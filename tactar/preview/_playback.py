@@ -13,7 +13,7 @@ import numpy as np
 from tactar.geometry import Transform
 from tactar.preview._robot import RobotBodies, sim_model_for
 from tactar.preview._scene import ArmView, base_scene
-from tactar.record._episode import Episode, load_episode
+from tactar.record import Episode, load_episode
 from tactar.tactile import MarkerFrame
 
 
@@ -27,7 +27,7 @@ class Playback:
     """
 
     def __init__(self, episode: Episode, server: Any, *, rate_hz: float = 30.0) -> None:
-        from tactar.export._align import nearest_index, timeline_ns
+        from tactar.schema import nearest_index, timeline_ns
         from tactar.tactile import load_profile
 
         self.episode = episode

@@ -164,3 +164,19 @@ def load_episode(
         except (KeyError, TypeError, ValueError) as exc:
             raise BadRecordingError(f"{path}: {topic}: {exc}") from exc
     return ep
+
+
+def episode_marker_flows(path: str | Path, profile: str, marker_count: int) -> list[Any]:
+    """Every valid frame's marker flow, (T, N, 2) per sensor of ``profile``, in one episode
+    (for fitting a sensor's PCA from recordings)."""
+    episode = load_episode(path, images=False)
+    sensors = episode.metadata.get("sensors", {})
+    flows = [
+        track.flow_px[track.frame_valid].astype(np.float64)
+        for name, track in episode.markers.items()
+        if sensors.get(name, {}).get("profile", profile) == profile
+        and track.flow_px.shape[1] == marker_count
+    ]
+    if not flows:
+        raise BadRecordingError(f"{path}: no {profile} marker stream in this recording")
+    return flows

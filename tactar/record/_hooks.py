@@ -18,7 +18,7 @@ from typing import Any
 from tactar.geometry import Transform
 from tactar.record._recorder import Recorder
 from tactar.robot import ArmState, GripperCommand, Robot
-from tactar.tactile._types import ArrowField, MarkerFrame
+from tactar.tactile import ArrowField, MarkerFrame
 
 
 class RecordingRobot(Robot):

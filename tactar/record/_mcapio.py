@@ -276,6 +276,20 @@ def _salvage_indexed(path: Path, result: ReadResult) -> Iterator[Any]:
         result.error = f"{len(errors)} damaged part(s) skipped: " + "; ".join(errors[:3])
 
 
+def episode_topics(path: Path) -> list[str]:
+    """The topics of ``path`` that hold messages (a finished file's summary), or every
+    channel that can be salvaged from an unfinished or damaged one."""
+    check_file(path)
+    if is_complete(path) and summary_crc_error(path) is None:
+        with open(path, "rb") as fh:
+            summary = SeekingReader(fh, record_size_limit=_RECORD_LIMIT).get_summary()
+        assert summary is not None
+        counts = summary.statistics.channel_message_counts if summary.statistics else {}
+        return [c.topic for cid, c in summary.channels.items() if counts.get(cid, 1) > 0]
+    result = ReadResult()
+    return [r.topic for r in salvage_records(path, result) if isinstance(r, Channel)]
+
+
 def episode_metadata(result: ReadResult) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """(start metadata, end metadata or None) decoded from a read."""
     start = result.metadata.get(EPISODE_META)

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from tactar.export._align import interpolate, timeline_ns
 from tactar.record._episode import Episode
 from tactar.record._errors import BadRecordingError
+from tactar.schema import interpolate, timeline_ns
 
 CONTACT_N = 1.0
 

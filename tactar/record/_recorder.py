@@ -35,7 +35,7 @@ from tactar.record._file import EPISODE_META, EpisodeFile, unique_path
 from tactar.record._queue import DropQueue
 from tactar.robot import ArmState
 from tactar.schema import FORMAT, Stream, stream_name, topic
-from tactar.tactile._types import ArrowField, MarkerFrame
+from tactar.tactile import ArrowField, MarkerFrame
 
 log = logging.getLogger("tactar.record")
 

@@ -72,7 +72,7 @@ def record_sim_episodes(
     """Record ``config.episodes`` simulated episodes; returns what each wrote."""
     import tactar.sim  # noqa: F401  - sets MUJOCO_GL before mujoco loads
     from tactar.sim import open_episode
-    from tactar.sim.tasks._base import EXPERT_HZ
+    from tactar.sim.tasks import EXPERT_HZ
 
     infos = []
     for k in range(config.episodes):

@@ -49,6 +49,15 @@ from tactar.schema._names import (
     topic,
 )
 from tactar.schema._pose import pose9, pose9_from_parts, pose9_of, pose9_parts, transform_of
+from tactar.schema._timeline import (
+    StreamGaps,
+    hold_index,
+    interpolate,
+    interpolate_quat,
+    nearest_index,
+    stream_gaps,
+    timeline_ns,
+)
 
 __all__ = [
     "ACTION_KEY",
@@ -73,14 +82,19 @@ __all__ = [
     "MarkerMessage",
     "MarkerTrack",
     "Stream",
+    "StreamGaps",
     "TopicName",
     "camera_name",
     "compressed_image_bytes",
     "dataset_key",
     "dumps",
     "frame_transform",
+    "hold_index",
+    "interpolate",
+    "interpolate_quat",
     "is_image_key",
     "names_with",
+    "nearest_index",
     "pad_name",
     "parse_dataset_key",
     "parse_topic",
@@ -90,8 +104,10 @@ __all__ = [
     "pose9_parts",
     "pose_in_frame",
     "scene_update_arrows",
+    "stream_gaps",
     "stream_name",
     "tcp_frame",
+    "timeline_ns",
     "topic",
     "transform_of",
 ]

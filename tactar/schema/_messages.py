@@ -25,7 +25,7 @@ from tactar.errors import InputError
 from tactar.geometry import Transform
 from tactar.robot import ArmState
 from tactar.schema._names import Stream
-from tactar.tactile._types import MarkerFrame
+from tactar.tactile import MarkerFrame
 from tactar.tactile.field import heat_rgb
 
 FORMAT = "tactar-mcap/1"

@@ -8,6 +8,7 @@ in :mod:`tactar.server.protocol`.
 
 from tactar.server import protocol
 from tactar.server._app import create_app
+from tactar.server._banner import banner
 from tactar.server._build import build_rig
 from tactar.server._core import ServerCore
 from tactar.server._recording import attach_recorder
@@ -29,7 +30,12 @@ from tactar.server._settings import (
     load_settings,
     session_token,
 )
-from tactar.server._tls import certificate_fingerprint, ensure_certificate, lan_addresses
+from tactar.server._tls import (
+    CertificatePaths,
+    certificate_fingerprint,
+    ensure_certificate,
+    lan_addresses,
+)
 from tactar.server._tracking_process import ProcessTactileFeed
 
 __all__ = [
@@ -37,6 +43,7 @@ __all__ = [
     "ArrowSample",
     "CameraConfig",
     "CameraFeed",
+    "CertificatePaths",
     "EpisodeRecorder",
     "NullRecorder",
     "ProcessTactileFeed",
@@ -48,6 +55,7 @@ __all__ = [
     "StreamSettings",
     "TactileFeed",
     "attach_recorder",
+    "banner",
     "build_rig",
     "certificate_fingerprint",
     "create_app",

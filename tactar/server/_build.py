@@ -10,7 +10,7 @@ from tactar.server._rig import ArrowFeed, CameraFeed, Rig, TactileFeed
 from tactar.server._settings import ServeSettings
 from tactar.server._sim_pads import SimPadFeed, SimPadWorker
 from tactar.server._tracking_process import ProcessTactileFeed
-from tactar.tactile._profile import load_profile
+from tactar.tactile import load_profile
 
 log = logging.getLogger("tactar.server")
 

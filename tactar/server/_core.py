@@ -34,7 +34,7 @@ from tactar.server._control import ControlThread
 from tactar.server._hub import Client, Hub
 from tactar.server._rig import ArrowSample, Rig
 from tactar.server._settings import ServeSettings
-from tactar.tactile._types import ArrowField
+from tactar.tactile import ArrowField
 from tactar.teleop import (
     Action,
     ArmStatus,

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
 
 from tactar.geometry import Transform, wxyz_to_xyzw, xyzw_to_wxyz
-from tactar.tactile._types import ArrowField
+from tactar.tactile import ArrowField
 
 SCHEMA_VERSION = 1
 """Bumped on any change to a message or the binary layout."""

@@ -21,8 +21,7 @@ import numpy as np
 from tactar.camera import FrameSource
 from tactar.errors import SourceDisconnected
 from tactar.robot import Robot
-from tactar.tactile._profile import SensorProfile
-from tactar.tactile._types import ArrowField, MarkerFrame
+from tactar.tactile import ArrowField, MarkerFrame, SensorProfile
 from tactar.tactile.baseline import DisplayArrows
 from tactar.teleop import HandSample
 

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 from tactar.server._rig import ArrowFeed, Publish, deliver_tracked
-from tactar.tactile._types import MarkerFrame
+from tactar.tactile import MarkerFrame
 
 log = logging.getLogger("tactar.server")
 
@@ -33,7 +33,7 @@ def _worker(conn: Any) -> None:
 
     cv2.setNumThreads(1)
     from tactar.camera import Frame, FrameSource
-    from tactar.tactile._profile import SensorProfile
+    from tactar.tactile import SensorProfile
     from tactar.tactile.baseline import DisplayArrows
     from tactar.tactile.pipeline import TactilePipeline
     from tactar.tactile.synth import TactileImageRenderer

@@ -21,8 +21,7 @@ from typing import Any
 
 from tactar.camera import FrameSource
 from tactar.server._rig import ArrowFeed, Publish, deliver_tracked
-from tactar.tactile._profile import SensorProfile
-from tactar.tactile._types import MarkerFrame
+from tactar.tactile import MarkerFrame, SensorProfile
 
 log = logging.getLogger("tactar.server")
 

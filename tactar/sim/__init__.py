@@ -25,6 +25,14 @@ from tactar.sim._safety import SafetyLimits, Workspace
 from tactar.sim._scene import BIMANUAL, SINGLE_ARM, ArmMount, SceneSpec, build_model, scene_xml
 from tactar.sim._tactile import SimTactileSensor, SimTactileSource, TactileSample
 
+
+def view_task(*args: object, **kwargs: object) -> object:
+    """Open the MuJoCo viewer on a task (needs a display); see :mod:`tactar.sim._view`."""
+    from tactar.sim._view import view_task as view
+
+    return view(*args, **kwargs)  # type: ignore[arg-type]
+
+
 __all__ = [
     "BIMANUAL",
     "SINGLE_ARM",
@@ -44,4 +52,5 @@ __all__ = [
     "open_episode",
     "run_sim",
     "scene_xml",
+    "view_task",
 ]

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tactar.tactile._profile import load_profile
+from tactar.tactile import load_profile
 
 # (a, d, alpha) per joint, metres / rad (Franka "Robot and interface specifications").
 DH_A_D_ALPHA: tuple[tuple[float, float, float], ...] = (

@@ -39,7 +39,7 @@ from tactar.camera import Frame, FrameSource
 from tactar.errors import SourceDisconnected
 from tactar.geometry import vector_norm
 from tactar.sim._robot import SimRobot
-from tactar.tactile._profile import SensorProfile, load_profile
+from tactar.tactile import SensorProfile, load_profile
 from tactar.tactile.synth import Contact, MarkerFieldModel, TactileImageRenderer, reference_grid
 
 PATCH_PITCH_MM = 3.0

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +14,9 @@ from tactar.tactile._profile import SensorProfile
 from tactar.tactile.offline import load_flow, track_frames, track_input
 from tactar.tactile.track import TrackerConfig
 
+RecordingReader = Callable[[Path, str, int], list[NDArray[np.float64]]]
+"""Reads the marker flows of one profile from a recorded episode: (path, profile, markers)."""
+
 
 def _expand(inputs: Sequence[Path]) -> list[Path]:
     """Folders of recordings become their episode files; other paths stay as given."""
@@ -24,42 +27,28 @@ def _expand(inputs: Sequence[Path]) -> list[Path]:
     return out
 
 
-def _recording_flows(path: Path, profile: SensorProfile) -> list[NDArray[np.float64]]:
-    """Marker flow of every sensor of ``profile`` in one recorded episode."""
-    from tactar.record import load_episode
-
-    assert profile.markers is not None
-    episode = load_episode(path, images=False)
-    sensors = episode.metadata.get("sensors", {})
-    flows = [
-        track.flow_px[track.frame_valid].astype(np.float64)
-        for name, track in episode.markers.items()
-        if sensors.get(name, {}).get("profile", profile.name) == profile.name
-        and track.flow_px.shape[1] == profile.markers.count
-    ]
-    if not flows:
-        raise InputError(f"{path}: no {profile.name} marker stream in this recording")
-    return flows
-
-
 def collect_flows(
     profile: SensorProfile,
     inputs: Sequence[Path],
     *,
     synthetic_sequences: int = 0,
     seed: int = 0,
+    recordings: RecordingReader | None = None,
 ) -> NDArray[np.float64]:
     """(M, N, 2) pixel flow pooled over every valid frame of every input.
 
     Inputs are ``flow.npz`` files, videos, image folders, recorded episodes (``.mcap``)
-    or folders of episodes.
+    or folders of episodes. Episodes are read by ``recordings`` (the recorder's
+    :func:`tactar.record.episode_marker_flows`: it lives above this layer).
     """
     assert profile.markers is not None
     pooled: list[NDArray[np.float64]] = []
     config = TrackerConfig(auto_rezero_s=None)
     for path in _expand(inputs):
         if path.suffix == ".mcap" or path.name.endswith(".mcap.part"):
-            pooled.extend(_recording_flows(path, profile))
+            if recordings is None:
+                raise InputError(f"{path}: reading recorded episodes needs a recording reader")
+            pooled.extend(recordings(path, profile.name, profile.markers.count))
             continue
         if path.suffix == ".npz":
             data = load_flow(path)

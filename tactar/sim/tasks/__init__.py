@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from tactar.errors import ConfigError
-from tactar.sim.tasks._base import VARIATIONS, SimTask
+from tactar.sim.tasks._base import EXPERT_HZ, VARIATIONS, SimTask
 from tactar.sim.tasks.lift import LiftTask
 from tactar.sim.tasks.peel import PeelTask
 from tactar.sim.tasks.wipe import WipeTask
@@ -23,4 +23,13 @@ def make_task(name: str, *, variation: str = "none", seed: int = 0, **options: A
     return cls(variation=variation, seed=seed, **options)
 
 
-__all__ = ["TASKS", "VARIATIONS", "LiftTask", "PeelTask", "SimTask", "WipeTask", "make_task"]
+__all__ = [
+    "EXPERT_HZ",
+    "TASKS",
+    "VARIATIONS",
+    "LiftTask",
+    "PeelTask",
+    "SimTask",
+    "WipeTask",
+    "make_task",
+]
