@@ -7,43 +7,19 @@ from __future__ import annotations
 import json
 import logging
 import ssl
-import struct
 import threading
 from typing import Any
 from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
+from pydantic import ValidationError
 
-from tactar.geometry import Transform, xyzw_to_wxyz
+from tactar.geometry import Transform
 from tactar.preview._scene import ArmView, base_scene
+from tactar.server import protocol as p
+from tactar.server.rest import ApiState
 
 log = logging.getLogger("tactar.preview")
-
-_HEADER = struct.Struct(
-    "<4sBBHqqII"
-)  # magic, kind, schema, name_len, t_capture, t_send, index, count
-
-
-def _pose(wire: dict[str, Any]) -> Transform:
-    return Transform(
-        position=np.asarray(wire["position"], dtype=np.float64),
-        quat_wxyz=xyzw_to_wxyz(np.asarray(wire["quaternion_xyzw"], dtype=np.float64)),
-    )
-
-
-def parse_binary(frame: bytes) -> tuple[int, str, int, bytes | np.ndarray]:
-    """(kind, stream name, capture ns, payload): arrows (count, 7) float32 or JPEG bytes."""
-    magic, kind, _schema, name_len, t_capture, _t_send, _index, count = _HEADER.unpack_from(frame)
-    if magic != b"TACT":
-        raise ValueError("not a tactar binary frame")
-    name = frame[32 : 32 + name_len].decode()
-    start = 32 + (name_len + 3) // 4 * 4
-    if kind == 1:
-        arrows = np.frombuffer(frame, dtype=np.float32, count=count * 7, offset=start).reshape(
-            count, 7
-        )
-        return kind, name, t_capture, arrows
-    return kind, name, t_capture, frame[start : start + count]
 
 
 class LivePreview:
@@ -111,10 +87,10 @@ class LivePreview:
         while not self._stop.wait(1.0 / rate_hz):
             try:
                 with urllib.request.urlopen(url, timeout=2.0, context=ctx) as reply:
-                    arms = json.loads(reply.read())["arms"]
+                    arms = ApiState.model_validate_json(reply.read()).arms
             except Exception:  # server restarting: the WebSocket side reports it
                 continue
-            joints = {a: st["joints"] for a, st in arms.items() if "joints" in st}
+            joints = {a: st.joints for a, st in arms.items() if st.joints is not None}
             if not joints:
                 continue
             if self.bodies is None:
@@ -122,7 +98,7 @@ class LivePreview:
                 if self.bodies is None:
                     return
             for state in joints.values():
-                self.bodies.set_joints(state["names"], state["position"])
+                self.bodies.set_joints(state.names, state.position)
             self.joint_updates += 1
 
     def send(self, msg: dict[str, Any]) -> None:
@@ -147,16 +123,8 @@ class LivePreview:
             try:
                 with connect(self._ws_url(), ssl=ctx, max_size=2 << 20) as ws:
                     self._ws = ws
-                    ws.send(
-                        json.dumps(
-                            {
-                                "type": "hello",
-                                "schema": 1,
-                                "client": "tactar-preview",
-                                "want_control": bool(self.token),
-                            }
-                        )
-                    )
+                    ws.send(p.to_json(p.Hello(schema=p.SCHEMA_VERSION, client="tactar-preview",
+                                              want_control=bool(self.token))))
                     for message in ws:
                         if self._stop.is_set():
                             return
@@ -170,44 +138,50 @@ class LivePreview:
     def handle(self, message: str | bytes) -> None:
         """Apply one downlink message (text JSON or binary frame) to the scene."""
         if isinstance(message, bytes):
-            kind, name, _t, payload = parse_binary(message)
-            if kind == 1 and isinstance(payload, np.ndarray):
-                arm = name.split("/")[0] if name.endswith("/wrench") else self.sensor_arm.get(name)
-                if arm in self.arms:
-                    self.arms[arm].set_arrows(
-                        name.replace("/", "_"), payload[:, :3], payload[:, 3:6], payload[:, 6]
-                    )
-            elif kind == 2:
-                import cv2
-
-                img = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_COLOR)
-                if img is not None:
-                    rgb = img[:, :, ::-1]
-                    if name in self.images:
-                        self.images[name].image = rgb
-                    else:
-                        self.images[name] = self.server.gui.add_image(rgb, label=name)
+            self._binary(p.unpack_binary(message))
             return
-        msg = json.loads(message)
-        if msg.get("type") == "welcome":
-            self.T_world_xr = _pose(msg["T_xr_world"]).inverse()
-            for arm in msg.get("arms", []):
-                if arm["name"] not in self.arms:
-                    self.arms[arm["name"]] = ArmView(self.server, arm["name"])
-            self.sensor_arm = {s["name"]: s["arm"] for s in msg.get("sensors", [])}
-            self.status.content = f"connected as {msg.get('role')} {msg.get('reason', '')}"
-        elif msg.get("type") == "state":
+        try:
+            msg = p.downlink_adapter.validate_json(message)
+        except ValidationError as exc:  # a newer server's message: say so, keep going
+            log.debug("unreadable downlink message: %s", exc)
+            return
+        if isinstance(msg, p.Welcome):
+            self.T_world_xr = p.pose_from_wire(msg.T_xr_world).inverse()
+            for arm in msg.arms:
+                if arm.name not in self.arms:
+                    self.arms[arm.name] = ArmView(self.server, arm.name)
+            self.sensor_arm = {s.name: s.arm for s in msg.sensors}
+            self.status.content = f"connected as {msg.role} {msg.reason}"
+        elif isinstance(msg, p.StateMsg):
             self.states += 1
-            for name, st in msg.get("arms", {}).items():
+            for name, st in msg.arms.items():
                 if name in self.arms:
-                    self.arms[name].set_tcp(self.T_world_xr @ _pose(st["T_xr_tcp"]))
-            rec = msg.get("recording", {})
+                    self.arms[name].set_tcp(self.T_world_xr @ p.pose_from_wire(st.T_xr_tcp))
+            rec = msg.recording
             self.status.content = (
-                f"recording: **{rec.get('state', '?')}** "
-                f"(saved {rec.get('saved', 0)}, {rec.get('elapsed_s', 0):.1f} s)"
+                f"recording: **{rec.state}** (saved {rec.saved}, {rec.elapsed_s:.1f} s)"
             )
-        elif msg.get("type") == "event" and msg.get("name") == "calibration":
-            self.T_world_xr = _pose(msg["detail"]["T_xr_world"]).inverse()
+        elif isinstance(msg, p.Event) and msg.name == "calibration":
+            wire = p.WirePose.model_validate(msg.detail["T_xr_world"])
+            self.T_world_xr = p.pose_from_wire(wire).inverse()
+
+    def _binary(self, frame: p.BinaryFrame) -> None:
+        if frame.kind == p.KIND_ARROWS and frame.arrows is not None:
+            arm = self.sensor_arm.get(frame.name)
+            if arm in self.arms:
+                a = frame.arrows
+                self.arms[arm].set_arrows(frame.name.replace("/", "_"), a[:, :3], a[:, 3:6],
+                                          a[:, 6])
+        elif frame.kind == p.KIND_JPEG and frame.jpeg is not None:
+            import cv2
+
+            img = cv2.imdecode(np.frombuffer(frame.jpeg, np.uint8), cv2.IMREAD_COLOR)
+            if img is not None:
+                rgb = img[:, :, ::-1]
+                if frame.name in self.images:
+                    self.images[frame.name].image = rgb
+                else:
+                    self.images[frame.name] = self.server.gui.add_image(rgb, label=frame.name)
 
 
 def _sim_bodies(server: Any, arms: list[str]) -> Any:

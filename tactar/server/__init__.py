@@ -6,7 +6,7 @@ on a loopback port in a thread. The wire protocol is docs/protocol.md; its messa
 in :mod:`tactar.server.protocol`.
 """
 
-from tactar.server import protocol
+from tactar.server import protocol, rest
 from tactar.server._app import create_app
 from tactar.server._banner import banner
 from tactar.server._build import build_rig
@@ -64,6 +64,7 @@ __all__ = [
     "listen_socket",
     "load_settings",
     "protocol",
+    "rest",
     "serve",
     "session_token",
 ]

@@ -1,4 +1,5 @@
-"""REST endpoints: health, observable state, protocol description."""
+"""REST endpoints: health, observable state, protocol description (typed; OpenAPI at
+``/api/docs``). None of them waits for the control thread."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ from fastapi import APIRouter, Depends, Request
 from fastapi.responses import JSONResponse
 
 from tactar.server._core import ServerCore
-from tactar.server._messages import SCHEMA_VERSION, to_json
+from tactar.server._messages import RigInfo
+from tactar.server._rest import ApiState, Health
 
 
 def get_core(request: Request) -> ServerCore:
@@ -20,43 +22,23 @@ CoreDep = Annotated[ServerCore, Depends(get_core)]
 router = APIRouter(prefix="/api", tags=["api"])
 
 
-@router.get("/health")
+@router.get("/health", response_model=Health, responses={503: {"model": Health}})
 async def health(core: CoreDep) -> JSONResponse:
     """200 once the robot, sensors and streams are running and the control loop beats;
-    503 with the reason otherwise. Never waits for the control thread."""
-    reason = ""
-    if not core.ready:
-        reason = "starting or stopping"
-    elif not core.control.alive:
-        reason = "control loop stopped"
-    elif core.control.stalled:
-        reason = f"control loop stalled for {core.control.stalled_s:.2f} s (arms held)"
-    if reason:
-        return JSONResponse({"status": "not ready", "reason": reason, "schema": SCHEMA_VERSION},
-                            status_code=503)
-    return JSONResponse({"status": "ok", "schema": SCHEMA_VERSION})
+    503 with the reason while starting, stopping or stalled."""
+    h = core.health()
+    return JSONResponse(h.model_dump(by_alias=True), status_code=200 if h.status == "ok" else 503)
 
 
-@router.get("/state")
-async def state(core: CoreDep) -> dict[str, object]:
+@router.get("/state", response_model=ApiState)
+async def state(core: CoreDep) -> ApiState:
     """Arms (robot world frame, quaternion w,x,y,z), sensors, recording, clients, errors,
-    and ``fault`` (non-empty while the control loop is stalled). Never waits for the
-    control thread: it is the newest state tick's view."""
+    the control loop, and ``fault`` (non-empty while the watchdog holds the arms). The
+    newest state tick's view."""
     return core.api_state()
 
 
-@router.get("/protocol")
-async def protocol(core: CoreDep) -> JSONResponse:
+@router.get("/protocol", response_model=RigInfo, response_model_by_alias=True)
+async def protocol(core: CoreDep) -> RigInfo:
     """The schema version and the client-independent part of ``welcome``."""
-    import json
-
-    info = core.rig_info()
-    body = {"schema": SCHEMA_VERSION}
-    for key, value in info.items():
-        if isinstance(value, list):
-            body[key] = [json.loads(to_json(v)) for v in value]
-        elif hasattr(value, "model_dump"):
-            body[key] = value.model_dump()
-        else:
-            body[key] = value
-    return JSONResponse(body)
+    return core.rig_info()

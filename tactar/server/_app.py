@@ -6,7 +6,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
-from fastapi.responses import HTMLResponse
+from fastapi.responses import HTMLResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
 from tactar.server import _api, _ws
@@ -49,6 +49,11 @@ def create_app(settings: ServeSettings, *, rig: Rig | None = None) -> FastAPI:
     app.state.core = core
     app.include_router(_api.router)
     app.include_router(_ws.router)
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> RedirectResponse:
+        return RedirectResponse("/api/docs")
+
     web_dir = settings.resolved_web_dir()
     if not (web_dir / "index.html").is_file():
 

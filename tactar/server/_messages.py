@@ -179,12 +179,10 @@ BUTTON_ACTIONS: dict[str, str] = {
 }
 
 
-class Welcome(_Msg):
-    type: Literal["welcome"] = "welcome"
+class RigInfo(_Msg):
+    """The client-independent part of ``welcome`` (also ``GET /api/protocol``)."""
+
     schema_: int = Field(default=SCHEMA_VERSION, alias="schema")
-    client_id: int
-    role: Literal["control", "watch"]
-    reason: str = ""
     arms: list[ArmInfo]
     sensors: list[SensorInfo]
     cameras: list[CameraInfo]
@@ -195,13 +193,28 @@ class Welcome(_Msg):
     model_config = ConfigDict(extra="ignore", frozen=True, populate_by_name=True)
 
 
-class ArmStateMsg(_Msg):
-    T_xr_tcp: WirePose
+class Welcome(RigInfo):
+    type: Literal["welcome"] = "welcome"
+    client_id: int
+    role: Literal["control", "watch"]
+    reason: str = ""
+
+
+class ArmFlags(_Msg):
+    """What every view of an arm says, the ``state`` message and ``GET /api/state`` alike."""
+
     gripper_width_m: float
     gripper_force_n: float
     engaged: bool
+    """The clutch is engaged: the arm follows its controller."""
     holding: bool
+    """The arm holds its position (no target)."""
     fault: str = ""
+    """Why the clutch was released by the server (deadman, jump guard, ...), or ""."""
+
+
+class ArmStateMsg(ArmFlags):
+    T_xr_tcp: WirePose
 
 
 class RecordingStatus(_Msg):

@@ -132,6 +132,60 @@ class TactileFeed(ArrowFeed):
         self.pipeline.close()
 
 
+class WrenchFeed(ArrowFeed):
+    """An arm's TCP wrench as a force sensor: one force and one torque arrow, read from the
+    robot at ``rate_hz`` on its own thread (a force/torque sensor is a feed like the
+    tactile ones: the page draws it the same way)."""
+
+    kind = "force"
+
+    def __init__(self, robot: Robot, arm: str, profile: SensorProfile, *,
+                 rate_hz: float) -> None:
+        self.robot = robot
+        self.arm = arm
+        self.name = f"{arm}/wrench"
+        self.profile = profile
+        self.rate_hz = float(rate_hz)
+        self.marker_count = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.errors = 0
+
+    def start(self, publish: Publish) -> None:
+        self._thread = threading.Thread(target=self._run, args=(publish,),
+                                        name=f"wrench-{self.arm}", daemon=True)
+        self._thread.start()
+
+    def _run(self, publish: Publish) -> None:
+        from tactar.tactile.field import wrench_arrows
+
+        period_s = 1.0 / self.rate_hz
+        next_t = time.monotonic()
+        index = 0
+        while not self._stop.wait(max(0.0, next_t - time.monotonic())):
+            next_t += period_s
+            if next_t < time.monotonic() - period_s:  # fell behind: do not burst
+                next_t = time.monotonic() + period_s
+            try:
+                wrench = np.asarray(self.robot.get_state(self.arm).wrench_tcp)
+                field = wrench_arrows(self.profile, wrench)
+            except Exception as exc:  # a robot that cannot be read must not end the feed
+                self.errors += 1
+                if self.errors == 1:
+                    log.warning("wrench %s unreadable: %s", self.arm, exc)
+                continue
+            index += 1
+            publish(ArrowSample(time.monotonic_ns(), index, field, 0))
+
+    def reset_reference(self) -> None:
+        """A force sensor has no tactile reference."""
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+
 class CameraFeed:
     """Reads a :class:`FrameSource` on its own thread and publishes JPEGs at ``rate_hz``.
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import socket
-import struct
 import subprocess
 from pathlib import Path
 
@@ -12,7 +11,7 @@ import numpy as np
 import pytest
 import zarr
 
-from tactar.geometry import Transform, wxyz_to_xyzw
+from tactar.geometry import Transform
 from tactar.record import load_episode
 from tactar.record._quality import force_stability, rolling_std
 from tests.conftest import REPO, tactar_command
@@ -196,9 +195,12 @@ def test_playback_of_a_sim_episode_draws_robot_bodies(tmp_path: Path) -> None:
 
 
 def test_live_preview_applies_server_messages() -> None:
+    """The preview reads the server's messages with the protocol's own models."""
     import viser
 
     from tactar.preview import LivePreview
+    from tactar.server import protocol as p
+    from tactar.tactile import ArrowField
 
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     try:
@@ -206,50 +208,24 @@ def test_live_preview_applies_server_messages() -> None:
         T_xr_world = Transform(
             position=np.array([0.1, 1.0, -0.5]), quat_wxyz=np.array([0.5, -0.5, -0.5, 0.5])
         )
-        wire = {
-            "position": T_xr_world.position.tolist(),
-            "quaternion_xyzw": wxyz_to_xyzw(T_xr_world.quat_wxyz).tolist(),
-        }
-        live.handle(
-            json.dumps(
-                {
-                    "type": "welcome",
-                    "arms": [{"name": "main"}],
-                    "T_xr_world": wire,
-                    "sensors": [{"name": "gel", "arm": "main"}],
-                    "role": "watch",
-                }
-            )
-        )
+        live.handle(p.to_json(p.Welcome(
+            client_id=1, role="watch", reason="", state_hz=60.0,
+            arms=[p.ArmInfo(name="main", hand="right", mode="full", gripper_max_width_m=0.08)],
+            sensors=[p.SensorInfo(name="gel", arm="main", kind="optical", rate_hz=30.0,
+                                  marker_count=2)],
+            cameras=[], T_xr_world=p.pose_to_wire(T_xr_world))))
         T_world_tcp = Transform(position=np.array([0.45, -0.1, 0.25]))
-        T_xr_tcp = T_xr_world @ T_world_tcp
-        live.handle(
-            json.dumps(
-                {
-                    "type": "state",
-                    "arms": {
-                        "main": {
-                            "T_xr_tcp": {
-                                "position": T_xr_tcp.position.tolist(),
-                                "quaternion_xyzw": wxyz_to_xyzw(T_xr_tcp.quat_wxyz).tolist(),
-                            }
-                        }
-                    },
-                    "recording": {"state": "recording", "saved": 2, "elapsed_s": 1.5},
-                }
-            )
-        )
+        live.handle(p.to_json(p.StateMsg(
+            t_server_ns=1, controller_id=None,
+            arms={"main": p.ArmStateMsg(T_xr_tcp=p.pose_to_wire(T_xr_world @ T_world_tcp),
+                                        gripper_width_m=0.05, gripper_force_n=0.0,
+                                        engaged=False, holding=True)},
+            recording=p.RecordingStatus(state="recording", saved=2, elapsed_s=1.5))))
         np.testing.assert_allclose(live.arms["main"].tcp.position, T_world_tcp.position, atol=1e-9)
         assert "recording" in live.status.content
-        name = b"gel"
         arrows = np.arange(14, dtype=np.float32).reshape(2, 7) / 100
-        frame = (
-            struct.pack("<4sBBHqqII", b"TACT", 1, 1, len(name), 1, 2, 3, 2)
-            + name
-            + b"\0"
-            + arrows.tobytes()
-        )
-        live.handle(frame)
+        live.handle(p.pack_arrows("gel", ArrowField(arrows[:, :3], arrows[:, 3:6], arrows[:, 6]),
+                                  t_capture_ns=1, t_send_ns=2, index=3))
         assert live.arms["main"].arrow_sensors == ["gel"]
     finally:
         server.stop()

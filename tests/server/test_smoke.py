@@ -19,7 +19,7 @@ def test_health_and_state_contract(http: httpx.Client) -> None:
     main = state["arms"]["main"]
     assert main["tcp"]["position"] == TCP_HOME.position.tolist()
     assert main["tcp"]["quaternion_wxyz"] == TCP_HOME.quat_wxyz.tolist()
-    assert isinstance(main["gripper_width"], float) and main["engaged"] is False
+    assert isinstance(main["gripper_width_m"], float) and main["engaged"] is False
     assert set(state["sensors"]) == {"main_gel", "main/wrench"}
     assert state["sensors"]["main_gel"]["marker_count"] == 63
     assert state["recording"]["state"] == "idle"
@@ -143,3 +143,19 @@ def test_bimanual_hands_drive_their_arms(tmp_path: Path) -> None:
         assert set(state["arms"]) == {"left", "right"}
         assert state["arms"]["left"]["engaged"] and not state["arms"]["right"]["engaged"]
         assert {arm for arm, _ in robot.targets} == {"left"}
+
+
+def test_the_rest_api_is_typed_and_documented(http: httpx.Client) -> None:
+    """/api/state parses with the same models the OpenAPI schema documents."""
+    from tactar.server.rest import ApiState, Health
+
+    state = ApiState.model_validate_json(http.get("/api/state").content)
+    assert state.arms["main"].gripper_width_m >= 0 and state.control.alive
+    assert Health.model_validate_json(http.get("/api/health").content).status == "ok"
+    schema = http.get("/api/openapi.json").json()
+    components = schema["components"]["schemas"]
+    assert {"ApiState", "ArmView", "Health", "RigInfo"} <= set(components)
+    assert "gripper_width_m" in components["ArmView"]["properties"]  # shared with `state`
+    assert http.get("/docs", follow_redirects=True).status_code == 200
+    protocol = http.get("/api/protocol").json()
+    assert protocol["schema"] == 1 and protocol["arms"][0]["name"] == "main"

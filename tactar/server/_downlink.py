@@ -1,0 +1,182 @@
+"""What goes down to the clients: the welcome, the state stream, arrows, cameras, events.
+
+The state tick runs on the control thread (60 Hz): deadman, sensor staleness, the
+``state`` message, and the snapshot the REST view reads. Arrow and camera frames are
+packed on their feeds' threads; everything is handed to the event loop, where each
+client's slots keep only the newest message of each stream.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from tactar.robot import ArmState
+from tactar.server import _messages as m
+from tactar.server._hub import Client
+from tactar.server._rig import ArrowSample
+from tactar.teleop import ArmStatus
+
+if TYPE_CHECKING:
+    from tactar.server._core import ServerCore
+
+log = logging.getLogger("tactar.server")
+
+
+@dataclass
+class SensorStatus:
+    name: str
+    arm: str
+    kind: str
+    rate_hz: float
+    marker_count: int
+    frame_time_ns: int | None = None
+    """Capture time of the latest frame (the source's clock: simulated time in the sim)."""
+    received_ns: int | None = None
+    """When the server got it (monotonic clock; staleness is judged on this)."""
+    frames: int = 0
+    stale: bool = False
+
+
+@dataclass(frozen=True)
+class ArmSnapshot:
+    state: ArmState
+    status: ArmStatus
+    joints: tuple[tuple[str, ...], np.ndarray] | None
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the newest state tick saw (the REST view reads it from any thread)."""
+
+    t_ns: int
+    arms: dict[str, ArmSnapshot]
+    recording: m.RecordingStatus
+    controller_id: int | None
+
+
+class Downlink:
+    """The downlink streams of one server."""
+
+    def __init__(self, core: ServerCore) -> None:
+        self._core = core
+        self.sensors: dict[str, SensorStatus] = {
+            f.name: SensorStatus(f.name, f.arm, f.kind, f.rate_hz, f.marker_count)
+            for f in core.rig.feeds
+        }
+        self.snapshot: Snapshot | None = None
+        self.started_ns = time.monotonic_ns()
+
+    # ------------------------------------------------------------- any thread
+
+    def event(self, name: str, detail: dict[str, object]) -> None:
+        payload = m.to_json(m.Event(name=name, detail=detail))  # type: ignore[arg-type]
+        self._core.to_loop(self._core.hub.broadcast_reply, payload)
+
+    def arrow_publisher(self, name: str) -> Callable[[ArrowSample], None]:
+        return lambda sample: self.publish_arrows(name, sample)
+
+    def camera_publisher(self, name: str) -> Callable[[int, int, bytes], None]:
+        def publish(time_ns: int, index: int, jpeg: bytes) -> None:
+            data = m.pack_jpeg(name, jpeg, t_capture_ns=time_ns,
+                               t_send_ns=time.monotonic_ns(), index=index)
+            self._core.to_loop(self._core.hub.broadcast, f"cam/{name}", data, True)
+
+        return publish
+
+    def publish_arrows(self, name: str, sample: ArrowSample) -> None:
+        """Pack one arrow frame and hand it to the loop (any thread)."""
+        data = m.pack_arrows(name, sample.field, t_capture_ns=sample.time_ns,
+                             t_send_ns=time.monotonic_ns(), index=sample.index)
+        self._core.to_loop(self._core.hub.broadcast, f"arrows/{name}", data)
+        st = self.sensors.get(name)
+        if st is not None:
+            st.frame_time_ns = sample.time_ns
+            st.received_ns = time.monotonic_ns()
+            st.frames += 1
+            st.marker_count = sample.marker_count or st.marker_count
+
+    # ----------------------------------------------------------------- welcome
+
+    def welcome(self, client: Client, reason: str) -> m.Welcome:
+        info = self.rig_info()
+        return m.Welcome(client_id=client.id, role=client.role, reason=reason,
+                         arms=info.arms, sensors=info.sensors, cameras=info.cameras,
+                         state_hz=info.state_hz, T_xr_world=info.T_xr_world)
+
+    def rig_info(self) -> m.RigInfo:
+        core = self._core
+        arms = [
+            m.ArmInfo(
+                name=a,
+                hand=core.teleop.hand_of(a),
+                mode=core.settings.teleop.for_arm(a).mode.value,
+                gripper_max_width_m=core.settings.teleop.for_arm(a).gripper_max_width_m,
+            )
+            for a in core.robot.arm_names
+        ]
+        sensors = [
+            m.SensorInfo(name=s.name, arm=s.arm, kind=s.kind, rate_hz=s.rate_hz,  # type: ignore[arg-type]
+                         marker_count=s.marker_count)
+            for s in self.sensors.values()
+        ]
+        cams = [m.CameraInfo(name=c.name, rate_hz=c.rate_hz, jpeg_quality=c.jpeg_quality)
+                for c in core.rig.cameras]
+        return m.RigInfo(arms=arms, sensors=sensors, cameras=cams,
+                         state_hz=core.settings.streams.state_hz,
+                         T_xr_world=m.pose_to_wire(core.calibration.T_xr_world))
+
+    # ------------------------------------------------------------ state tick
+
+    def tick(self, now_ns: int) -> None:
+        """Deadman, sensor staleness and the state stream (control thread)."""
+        core = self._core
+        core.after_stall_if_any()
+        if core.teleop.check_deadman(now_ns, last_uplink_ns=core.arbiter.last_uplink_ns()):
+            log.warning("deadman fired: arms hold, clutch released")
+        self._check_stale(now_ns)
+        arms: dict[str, m.ArmStateMsg] = {}
+        snapshot_arms: dict[str, ArmSnapshot] = {}
+        for arm in core.robot.arm_names:
+            st = core.robot.get_state(arm)
+            status = core.teleop.status(arm)
+            snapshot_arms[arm] = ArmSnapshot(st, dataclasses.replace(status),
+                                             core.robot.joint_state(arm))
+            arms[arm] = m.ArmStateMsg(
+                T_xr_tcp=m.pose_to_wire(core.calibration.tcp_in_xr(st.T_world_tcp)),
+                gripper_width_m=float(st.gripper_width_m),
+                gripper_force_n=float(st.gripper_force_n),
+                engaged=status.engaged,
+                holding=bool(st.holding),
+                fault=status.fault,
+            )
+            for feed in core.rig.feeds:
+                if feed.arm == arm:
+                    feed.observe_gripper(float(st.gripper_width_m), float(st.gripper_force_n))
+        echo = None
+        controller_id = core.arbiter.controller_id
+        if core.uplink.echo is not None and controller_id is not None:
+            seq, t_client_ms, recv_ns = core.uplink.echo
+            echo = m.Echo(seq=seq, t_client_ms=t_client_ms, held_ms=(now_ns - recv_ns) * 1e-6)
+        recording = core.recording_status()
+        msg = m.StateMsg(t_server_ns=now_ns, arms=arms, recording=recording,
+                         controller_id=controller_id, echo=echo)
+        self.snapshot = Snapshot(now_ns, snapshot_arms, recording, controller_id)
+        core.to_loop(core.hub.broadcast, "state", m.to_json(msg))
+
+    def _check_stale(self, now_ns: int) -> None:
+        limit_ns = int(self._core.settings.streams.sensor_stale_s * 1e9)
+        for st in self.sensors.values():
+            if st.kind == "force":
+                continue
+            last = st.received_ns if st.received_ns is not None else self.started_ns
+            stale = now_ns - last > limit_ns
+            if stale != st.stale:
+                st.stale = stale
+                self.event("sensor_stale" if stale else "sensor_ok", {"sensor": st.name})
