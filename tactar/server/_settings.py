@@ -98,7 +98,11 @@ class ServeSettings(_Strict):
     task: str | None = Field(default=None, description="sim task name (tactar.sim tasks)")
     sim_tactile: bool = Field(default=True, description="simulated tactile pads (sim only)")
     sim_cameras: bool = Field(default=True, description="simulated wrist cameras (sim only)")
-    web_dir: Path | None = Field(default=None, description="None: the repository's web/")
+    web_dir: Path | None = Field(
+        default=None,
+        description="None: the checkout's web/ once `npm ci` ran there, else the page bundled "
+        "into the installed package (tactar/_web)",
+    )
     calibration_dir: Path = Path("calibration")
     record: bool = Field(default=True, description="record episodes (A starts / stops)")
     record_dir: Path = Path("recordings")
@@ -132,9 +136,21 @@ class ServeSettings(_Strict):
         return Path(base) / "tactar"
 
     def resolved_web_dir(self) -> Path:
+        """The page to serve, first found of: ``web_dir``; the checkout's ``web/`` when
+        ``npm ci`` ran there (development: the sources as they are, import map into
+        node_modules); the page bundled into the installed package (``tactar/_web``, made by
+        ``web/build.mjs`` when the wheel is built); else the checkout's ``web/`` as it is
+        (without node_modules: the page says to run ``npm ci``)."""
         if self.web_dir is not None:
             return self.web_dir
         repo_web = Path(__file__).resolve().parents[2] / "web"
+        if (repo_web / "index.html").is_file() and (repo_web / "node_modules").is_dir():
+            return repo_web
+        from importlib.resources import files
+
+        bundled = Path(str(files("tactar") / "_web"))
+        if (bundled / "index.html").is_file():
+            return bundled
         return repo_web if repo_web.is_dir() else Path("web")
 
 
