@@ -440,7 +440,7 @@ def _figures(results: dict[str, Any], polls: _Polls, load: LiveLoad, wall_s: flo
     if "uplink_dropped" not in controller_client and polls.states:  # an older server
         lost_in_flood = polls.states[-1].get("uplink_overflow", 0) - next(
             (s.get("uplink_overflow", 0) for s in reversed(main)), 0)
-    flooder = next((c for s in reversed(polls.states) for c in s["clients"]
+    flooder: dict[str, Any] = next((c for s in reversed(polls.states) for c in s["clients"]
                     if c["client"] == "flooder"), {})
     rates = [round(c / load.seconds, 1) for c in counts]
     return {

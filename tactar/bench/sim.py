@@ -66,7 +66,7 @@ def run(*, seconds: float = 8.0, all_variations: bool = False) -> BenchResult:
     figures: list[Figure] = []
     results: dict[str, Any] = {"pinned": pinned}
 
-    common = {"task": "wipe", "scripted": True, "seconds": seconds}
+    common: dict[str, Any] = {"task": "wipe", "scripted": True, "seconds": seconds}
     with_cam = run_sim(
         SimRunConfig(**common, cameras=True, camera_fps=10.0, camera_size=(320, 240))
     )

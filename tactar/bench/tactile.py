@@ -16,7 +16,12 @@ import numpy as np
 from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us, percentiles_ms, pin_one_core
 from tactar.tactile import MarkerTracker, SensorProfile, TrackerConfig, load_profile
-from tactar.tactile.synth import SyntheticSequence, TactileImageRenderer, synthetic_sequence
+from tactar.tactile.synth import (
+    SequenceKind,
+    SyntheticSequence,
+    TactileImageRenderer,
+    synthetic_sequence,
+)
 
 REAL_VIDEO = (
     Path(__file__).resolve().parents[2].parent / "shared/data/real/gelsight_mini_example.avi"
@@ -100,14 +105,15 @@ def run(*, frames: int = 400, real_video: Path | None = None) -> BenchResult:
     assert profile.markers is not None
     pitch = profile.markers.pitch_px
     per = max(frames // 4, 20)
+    speed_kinds: tuple[SequenceKind, ...] = ("poke", "slide", "shear", "press")
     speed_seqs = {
         "all found": [
             synthetic_sequence(profile, kind, n_frames=per, seed=i, degraded=True)
-            for i, kind in enumerate(("poke", "slide", "shear", "press"))
+            for i, kind in enumerate(speed_kinds)
         ],
         "10% missing": [
             synthetic_sequence(profile, kind, n_frames=per, seed=10 + i, degraded=True, dropout=0.1)
-            for i, kind in enumerate(("poke", "slide", "shear", "press"))
+            for i, kind in enumerate(speed_kinds)
         ],
     }
     figures: list[Figure] = []
@@ -137,11 +143,12 @@ def run(*, frames: int = 400, real_video: Path | None = None) -> BenchResult:
         figures.append(Figure(f"detect+track p99, {label}", p99_ms, 1.0, "ms"))
 
     accuracy = {}
+    accuracy_kinds: tuple[SequenceKind, ...] = ("press", "shear", "twist", "slide", "poke")
     for degraded, target in ((False, 0.1), (True, 0.25)):
         label = "degraded" if degraded else "clean"
         stats = [
             evaluate(profile, synthetic_sequence(profile, kind, seed=20 + i, degraded=degraded))
-            for i, kind in enumerate(("press", "shear", "twist", "slide", "poke"))
+            for i, kind in enumerate(accuracy_kinds)
         ]
         rms = float(np.sqrt(np.mean([x["rms_px"] ** 2 for x in stats])))
         accuracy[label] = rms

@@ -5,9 +5,11 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from tactar.camera._frame import Frame, FrameSource
 from tactar.errors import InputError, SourceDisconnected
@@ -53,7 +55,11 @@ class VideoFileSource(FrameSource):
             if self._index == 0:
                 raise InputError(f"{self.path} holds no readable frame (corrupt video?)")
             return None
-        frame = Frame(image=image, time_ns=round(self._index * 1e9 / self.fps), index=self._index)
+        frame = Frame(
+            image=cast("NDArray[np.uint8]", image),  # VideoCapture delivers 8-bit BGR
+            time_ns=round(self._index * 1e9 / self.fps),
+            index=self._index,
+        )
         self._index += 1
         return frame
 
@@ -92,7 +98,11 @@ class ImageFolderSource(FrameSource):
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise InputError(f"{path} is not a readable image")
-        frame = Frame(image=image, time_ns=round(self._index * 1e9 / self.fps), index=self._index)
+        frame = Frame(
+            image=cast("NDArray[np.uint8]", image),  # IMREAD_COLOR: 8-bit BGR
+            time_ns=round(self._index * 1e9 / self.fps),
+            index=self._index,
+        )
         self._index += 1
         return frame
 
@@ -154,7 +164,8 @@ class CameraSource(FrameSource):
             self._cap.release()
             self._cap = None
             raise SourceDisconnected(f"camera {self.device!r} stopped delivering frames")
-        frame = Frame(image=image, time_ns=time.monotonic_ns(), index=self._index)
+        frame = Frame(image=cast("NDArray[np.uint8]", image), time_ns=time.monotonic_ns(),
+                      index=self._index)
         self._index += 1
         return frame
 

@@ -33,6 +33,30 @@ def _image_size(text: str) -> tuple[int, int]:
     return h, w
 
 
+def _record_through_server(task: str, episodes: int, out: Path, seed: int, variation: str,
+                           seconds: float | None, cameras: bool, as_json: bool) -> None:
+    from tactar.server import OperatorConfig, record_through_server
+    from tactar.sim.tasks import TASKS, VARIATIONS
+
+    if task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}; use one of {', '.join(TASKS)}")
+    if variation not in VARIATIONS:
+        raise ConfigError(f"unknown variation {variation!r}; use one of {', '.join(VARIATIONS)}")
+    results: list[tuple[Path, float]] = []
+
+    def done(path: Path, score: float) -> None:
+        results.append((path, score))
+        if not as_json:
+            typer.echo(f"{path}  teleoperated through the server  score {score:.2f}")
+
+    record_through_server(OperatorConfig(task=task, episodes=episodes, out_dir=out, seed=seed,
+                                         variation=variation, seconds=seconds,
+                                         cameras=cameras), on_episode=done)
+    if as_json:
+        typer.echo(json.dumps([{"path": str(p), "score": s, "source": "teleop"}
+                               for p, s in results]))
+
+
 def register(app: typer.Typer) -> None:
     recordings = typer.Typer(help="Recorded episodes: list, inspect, repair.", no_args_is_help=True)
 
@@ -56,6 +80,13 @@ def register(app: typer.Typer) -> None:
         tactile_images: Annotated[
             bool, typer.Option("--tactile-images/--no-tactile-images")
         ] = True,
+        through_server: Annotated[
+            bool, typer.Option(
+                "--through-server",
+                help="teleoperate: the scripted expert drives a real `tactar serve` over its "
+                     "WebSocket as a person would (controller poses, clutch, safety filter, "
+                     "the server's recorder); real-time episodes with source: teleop")
+        ] = False,
         as_json: JsonOpt = False,
     ) -> None:
         """Record scripted demonstrations in the simulator (headless).
@@ -67,9 +98,15 @@ def register(app: typer.Typer) -> None:
                 "live recording runs inside `tactar serve` (A starts/stops, B discards); "
                 "use `tactar record --sim --task wipe --scripted` for simulated demonstrations"
             )
+        if through_server:
+            if not scripted:
+                raise ConfigError("--through-server needs the scripted expert (--scripted)")
+            _record_through_server(task, episodes, out, seed, variation, seconds, cameras,
+                                   as_json)
+            return
         from tactar.record import SimRecordConfig, record_sim_episodes
 
-        def done(info) -> None:  # type: ignore[no-untyped-def]
+        def done(info) -> None:
             if not as_json:
                 typer.echo(
                     f"{info.path}  {info.duration_s:.1f} s  {info.label}  "

@@ -31,6 +31,13 @@ def serve_command(
     ] = None,
     bimanual: Annotated[bool, typer.Option(help="two simulated arms (left/right)")] = False,
     task: Annotated[str | None, typer.Option(help="simulated task (wipe, peel, lift)")] = None,
+    seed: Annotated[
+        int | None, typer.Option(help="seed of the simulated task (object placement)")
+    ] = None,
+    variation: Annotated[
+        str | None, typer.Option(help="the task's perturbation: none, before-contact, "
+                                      "after-contact")
+    ] = None,
     config: Annotated[
         Path | None, typer.Option("--config", help="TOML file of serve settings")
     ] = None,
@@ -54,6 +61,8 @@ def serve_command(
         sim=sim,
         bimanual=bimanual or None,
         task=task,
+        seed=seed,
+        variation=variation,
         record_dir=record_dir,
         record=False if no_record else None,
     )

@@ -276,8 +276,10 @@ class _EpisodeArrays:
         }
         return tracks[stream.stream][stream.name].time_ns
 
-    def arrays(self, q: NDArray[np.int64]) -> tuple[dict[str, NDArray[Any]], list[str]]:
-        out: dict[str, NDArray[Any]] = {}
+    def arrays(
+        self, q: NDArray[np.int64]
+    ) -> tuple[dict[str, NDArray[Any] | ImageSteps], list[str]]:
+        out: dict[str, NDArray[Any] | ImageSteps] = {}
         notes: list[str] = []
         interp = self.cfg.align == "interp"
         arms = self._names(Stream.ARM_STATE)
@@ -628,7 +630,8 @@ def _export_one(ep: Episode, streams: set[TopicName], cfg: ExportConfig,
     res = _EpisodeArrays(ep, streams, cfg, pcas)
     a, b, trimmed = res.window()
     q = timeline_ns(a, b, cfg.rate_hz)
-    base = dict(source=str(ep.path), task=ep.task, label=ep.label, salvaged=not ep.complete)
+    base: dict[str, Any] = dict(source=str(ep.path), task=ep.task, label=ep.label,
+                                salvaged=not ep.complete)
     if len(q) < 2:
         return EpisodeReport(
             **base,

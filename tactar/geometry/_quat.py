@@ -42,7 +42,7 @@ def quat_normalize(q: ArrayLike) -> Array:
             n = -n
         return np.array([w / n, x / n, y / n, z / n])
     q = _as_quat(q)
-    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    norm: Array = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(norm < 1e-12) or not np.all(np.isfinite(norm)):
         raise ValueError("cannot normalise a zero or non-finite quaternion")
     q = q / norm
@@ -96,7 +96,8 @@ def quat_to_matrix(q: ArrayLike) -> Array:
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ])
     q = _as_quat(q)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    norm: Array = np.linalg.norm(q, axis=-1, keepdims=True)
+    q = q / norm
     w, x, y, z = np.moveaxis(q, -1, 0)
     m = np.stack(
         [
@@ -193,7 +194,7 @@ def quat_rotate(q: ArrayLike, v: ArrayLike) -> Array:
     return np.einsum("...ij,...j->...i", quat_to_matrix(q), np.asarray(v, dtype=np.float64))
 
 
-def quat_angle(q1: ArrayLike, q2: ArrayLike) -> Array:
+def quat_angle(q1: ArrayLike, q2: ArrayLike) -> Array | np.float64:
     """Angle (rad, in [0, pi]) of the rotation taking ``q1`` to ``q2``."""
     one, two = _single(q1), _single(q2)
     if one is not None and two is not None:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -63,7 +63,8 @@ class FeatureSpec:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FeatureSpec:
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(**fields)
 
 
 def choose_features(keys: set[str], *, rate_hz: float, feedback: str = "auto",
@@ -194,8 +195,8 @@ def load_replay(path: str | Path, *, image_hw: tuple[int, int] = (96, 128),
         raise InputError(f"{p}: no such dataset (make one with `tactar export DIR --to zarr`)")
     try:
         root = zarr.open_group(str(p), mode="r")
-        group = root["data"]
-        ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
+        group = cast("zarr.Group", root["data"])
+        ends = np.asarray(cast("zarr.Array", root["meta/episode_ends"])[:], dtype=np.int64)
     except Exception as exc:  # zarr raises several kinds for a folder that is not a group
         raise InputError(f"{p}: not a tactar zarr export ({exc})") from exc
     names = set(group.keys()) if keys is None else keys & set(group.keys())
@@ -205,21 +206,21 @@ def load_replay(path: str | Path, *, image_hw: tuple[int, int] = (96, 128),
         if is_image_key(key):
             data[key] = _resized_images(arr, image_hw)
         else:
-            data[key] = np.asarray(arr[...])
+            data[key] = np.asarray(cast("zarr.Array", arr)[...])
     total = int(ends[-1]) if len(ends) else 0
     for key, value in data.items():
         if len(value) != total:
             raise InputError(f"{p}: data/{key} has {len(value)} rows, episode_ends say {total}")
     pcas: dict[str, dict[str, Any]] = {}
-    if "pca" in root["meta"]:
-        for sensor in root["meta/pca"].group_keys():
-            g = root[f"meta/pca/{sensor}"]
+    if "pca" in cast("zarr.Group", root["meta"]):
+        for sensor in cast("zarr.Group", root["meta/pca"]).group_keys():
+            g = cast("zarr.Group", root[f"meta/pca/{sensor}"])
             pcas[sensor] = {
                 "profile": g.attrs.get("profile", sensor),
-                "mean": np.asarray(g["mean"][...], np.float64),
-                "components": np.asarray(g["components"][...], np.float64),
+                "mean": np.asarray(cast("zarr.Array", g["mean"])[...], np.float64),
+                "components": np.asarray(cast("zarr.Array", g["components"])[...], np.float64),
             }
-    attrs = dict(root.attrs)
+    attrs: dict[str, Any] = dict(root.attrs)
     return ReplayData(p, data, ends, float(attrs.get("rate_hz", 24.0)), attrs, pcas)
 
 
@@ -229,7 +230,8 @@ def resize_image(image: NDArray[np.uint8], hw: tuple[int, int]) -> NDArray[np.ui
 
     if image.shape[:2] == tuple(hw):
         return np.asarray(image, np.uint8)
-    return cv2.resize(image, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
+    resized = cv2.resize(image, (hw[1], hw[0]), interpolation=cv2.INTER_AREA)
+    return cast("NDArray[np.uint8]", resized)
 
 
 def _resized_images(arr: Any, image_hw: tuple[int, int]) -> NDArray[np.uint8]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -283,13 +284,15 @@ class ConditionalUnet1D(nn.Module):
         film = torch.cat([self.step_embed(k).to(x.dtype), cond.to(x.dtype)], dim=-1)
         h = x.transpose(1, 2)
         skips: list[Tensor] = []
-        for (res1, res2), down in zip(self.down, self.downsample, strict=True):
+        for pair, down in zip(self.down, self.downsample, strict=True):
+            res1, res2 = cast(nn.ModuleList, pair)  # the level's two _FiLMResBlock
             h = res2(res1(h, film), film)
             skips.append(h)
             h = down(h)
         for res in self.mid:
             h = res(h, film)
-        for (res1, res2), up in zip(self.up, self.upsample, strict=True):
+        for pair, up in zip(self.up, self.upsample, strict=True):
+            res1, res2 = cast(nn.ModuleList, pair)
             h = torch.cat([up(h), skips.pop()], dim=1)
             h = res2(res1(h, film), film)
         return self.final(h).transpose(1, 2)

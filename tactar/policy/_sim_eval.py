@@ -86,9 +86,15 @@ class EvalResult:
     def mean_score(self) -> float:
         return float(np.mean([e.score for e in self.episodes]))
 
+    @property
+    def std_score(self) -> float:
+        return float(np.std([e.score for e in self.episodes]))
+
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["mean_score"] = self.mean_score
+        d["std_score"] = self.std_score
+        d["scores"] = [e.score for e in self.episodes]
         return d
 
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 from torch import Tensor, nn
 
 from tactar.errors import ConfigError, InputError
@@ -170,7 +171,9 @@ def train_rdp(config: TrainConfig) -> TrainResult:
     window = config.window.resolved(bool(features.cameras))
     windows = raw_windows(replay, features, window)
     n_val_eps = min(config.val_episodes, replay.episodes - 1)
-    val_eps = rng.choice(replay.episodes, size=n_val_eps, replace=False) if n_val_eps > 0 else []
+    val_eps: NDArray[np.int64] | list[int] = (
+        rng.choice(replay.episodes, size=n_val_eps, replace=False) if n_val_eps > 0 else []
+    )
     is_val = np.isin(windows.episode, val_eps)
     train_w, val_w = _subset(windows, ~is_val), _subset(windows, is_val)
     meta = PolicyMeta(

@@ -9,6 +9,9 @@ from torch import Tensor, nn
 class ImageEncoder(nn.Module):
     """(B, 3, H, W) float in [0, 1] -> (B, out_dim); GroupNorm, so batch size 1 behaves."""
 
+    mean: Tensor  # buffers (register_buffer)
+    std: Tensor
+
     def __init__(self, out_dim: int = 64, width: int = 32) -> None:
         super().__init__()
         layers: list[nn.Module] = []

@@ -109,9 +109,9 @@ class Playback:
                         Transform(position=cmd.position_m[idx], quat_wxyz=cmd.quat_wxyz[idx])
                     )
         if self.bodies is not None:
-            for tr in ep.joints.values():
-                i = int(self._nearest(tr.time_ns, t)[0])
-                self.bodies.set_joints(tr.names, tr.position[i])
+            for jt in ep.joints.values():
+                i = int(self._nearest(jt.time_ns, t)[0])
+                self.bodies.set_joints(jt.names, jt.position[i])
         for sensor, (profile, arm) in self.profiles.items():
             from tactar.tactile.field import marker_arrows
 

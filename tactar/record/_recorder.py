@@ -480,6 +480,7 @@ class Recorder:
 
         ``tactile=True`` files it under the tactile sensor ``camera`` (``/tactile/<name>/image``).
         """
+        t: int | None
         if jpeg is None:
             if frame is None:
                 raise ValueError("write_image needs a frame or jpeg bytes")

@@ -7,7 +7,7 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -16,6 +16,9 @@ from tactar.record._hooks import RecordingRobot
 from tactar.record._recorder import EpisodeInfo, Recorder, RecorderConfig, SensorInfo
 from tactar.schema import stream_name
 from tactar.tactile import MarkerFrame
+
+if TYPE_CHECKING:
+    from tactar.sim import SimRobot
 
 log = logging.getLogger("tactar.record")
 
@@ -99,7 +102,8 @@ def record_sim_episodes(
                     }
                 )
                 seconds = config.seconds if config.seconds is not None else task.default_seconds
-                expert = (task.expert(RecordingRobot(robot, rec, source="expert"))
+                # the wrapper hands SimRobot's extras (time_ns, tick callbacks) through
+                expert = (task.expert(cast("SimRobot", RecordingRobot(robot, rec, source="expert")))
                           if config.scripted else None)
                 drive = _ExpertDriver(expert, max(1, round(1.0 / (EXPERT_HZ * robot.control_dt_s))))
                 record_loop(ep, rec, seconds=seconds, drive=drive, state_hz=config.state_hz,

@@ -108,7 +108,7 @@ def _summarize(path: Path) -> RecordingSummary:
         if stats and stats.message_count
         else 0.0
     )
-    repaired = bool(end) and str(end.get("repaired", "false")).lower() == "true"
+    repaired = end is not None and str(end.get("repaired", "false")).lower() == "true"
     return RecordingSummary(
         path=path,
         episode=name,

@@ -16,7 +16,7 @@ import base64
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -419,7 +419,7 @@ class ImageTrack:
             raise InputError(f"image {i} is not a decodable JPEG")
         if size_hw is not None and img.shape[:2] != tuple(size_hw):
             img = cv2.resize(img, (size_hw[1], size_hw[0]), interpolation=cv2.INTER_AREA)
-        return img
+        return cast("NDArray[np.uint8]", img)  # IMREAD_COLOR / IMREAD_REDUCED_COLOR_*: 8-bit
 
 
 def _jpeg_size(buf: NDArray[np.uint8]) -> tuple[int, int]:

@@ -11,6 +11,7 @@ from tactar.server._app import create_app
 from tactar.server._banner import banner
 from tactar.server._build import build_rig
 from tactar.server._core import ServerCore
+from tactar.server._operator import OperatorConfig, ScriptedOperator, record_through_server
 from tactar.server._recording import attach_recorder
 from tactar.server._rig import (
     ArrowFeed,
@@ -46,8 +47,10 @@ __all__ = [
     "CertificatePaths",
     "EpisodeRecorder",
     "NullRecorder",
+    "OperatorConfig",
     "ProcessTactileFeed",
     "Rig",
+    "ScriptedOperator",
     "SensorConfig",
     "ServeSettings",
     "ServerCore",
@@ -64,6 +67,7 @@ __all__ = [
     "listen_socket",
     "load_settings",
     "protocol",
+    "record_through_server",
     "rest",
     "serve",
     "session_token",

@@ -44,7 +44,8 @@ def _sim_rig(settings: ServeSettings) -> Rig:
     import tactar.sim as sim
     from tactar.sim.tasks import make_task
 
-    task = make_task(settings.task) if settings.task else None
+    task = (make_task(settings.task, variation=settings.variation, seed=settings.seed)
+            if settings.task else None)
     if task is not None:
         scene = task.scene()
     else:
@@ -68,7 +69,8 @@ def _sim_rig(settings: ServeSettings) -> Rig:
             name = f"{arm}/wrist"
             cams.append(_camera_feed(sim.SimCamera(robot, name, fps=settings.streams.camera_hz),
                                      name, settings))
-    rig = Rig(robot=robot, feeds=feeds, cameras=cams, wrench_profile=load_profile("ft-6axis"))
+    rig = Rig(robot=robot, feeds=feeds, cameras=cams, wrench_profile=load_profile("ft-6axis"),
+              task=task)
     rig.on_open.append(robot.start)
     return rig
 

@@ -11,11 +11,23 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from typing import Protocol, cast
 
 from tactar.server._rig import Rig
+from tactar.tactile import MarkerFrame, SensorProfile
 from tactar.teleop import HandSample
 
 _BUTTON_ORDER = ("trigger", "grip", "thumbstick", "primary", "secondary")
+
+
+class _TrackedFeed(Protocol):
+    """An arrow feed that hands out its tracked frames (TactileFeed, SimPadFeed, ...)."""
+
+    name: str
+    arm: str
+    profile: SensorProfile
+
+    def add_frame_callback(self, callback: Callable[[MarkerFrame], None]) -> None: ...
 
 
 def attach_recorder(
@@ -44,7 +56,7 @@ def attach_recorder(
         marker_callback,
     )
 
-    tactile = [f for f in rig.feeds if hasattr(f, "add_frame_callback")]
+    tactile = [cast(_TrackedFeed, f) for f in rig.feeds if hasattr(f, "add_frame_callback")]
     sensors = {f.name: SensorInfo(profile=f.profile.name, arm=f.arm) for f in tactile}
     config = RecorderConfig(out_dir=os.fspath(out_dir), task=task, sensors=sensors,  # type: ignore[arg-type]
                             cameras=[c.name for c in rig.cameras])
@@ -53,7 +65,7 @@ def attach_recorder(
     sampler = StateSampler(robot, recorder, rate_hz=state_hz)
     rig.robot = RecordingRobot(robot, recorder, source="teleop", clock=clock)
     for feed in tactile:
-        feed.add_frame_callback(marker_callback(recorder, feed.name))  # type: ignore[attr-defined]
+        feed.add_frame_callback(marker_callback(recorder, feed.name))
     for cam in rig.cameras:
         cam.listeners.append(camera_callback(recorder, cam.name))
 

@@ -32,8 +32,8 @@ class RobotPose(_View):
 
     @classmethod
     def of(cls, T: Transform) -> RobotPose:
-        return cls(position=tuple(T.position.tolist()),  # type: ignore[arg-type]
-                   quaternion_wxyz=tuple(T.quat_wxyz.tolist()))  # type: ignore[arg-type]
+        return cls(position=tuple(T.position.tolist()),
+                   quaternion_wxyz=tuple(T.quat_wxyz.tolist()))
 
 
 class JointsView(_View):

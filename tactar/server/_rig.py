@@ -14,7 +14,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -326,8 +326,9 @@ class NullRecorder:
             self._episode -= 1
 
     def status(self) -> dict[str, object]:
-        recording = self._started_ns is not None
-        elapsed = (time.monotonic_ns() - self._started_ns) * 1e-9 if recording else 0.0
+        started_ns = self._started_ns
+        recording = started_ns is not None
+        elapsed = (time.monotonic_ns() - started_ns) * 1e-9 if started_ns is not None else 0.0
         return {
             "state": "recording" if recording else "idle",
             "episode": self._episode,
@@ -348,6 +349,7 @@ class Rig:
         recorder: what A / B drive.
         wrench_profile: force profile (``ft-6axis``) for the per-arm wrench arrow, or None.
         on_open / on_close: extra hooks (start / stop a simulator thread, the recorder).
+        task: the simulated task the robot performs (its objects and score), or None.
         controller_listener: called on the control thread with every tracked controller
             sample, ``(hand, sample, engaged)`` (the recorder's controller track).
     """
@@ -357,9 +359,10 @@ class Rig:
     cameras: list[CameraFeed] = field(default_factory=list)
     recorder: EpisodeRecorder = field(default_factory=NullRecorder)
     wrench_profile: SensorProfile | None = None
-    on_open: list[Callable[[], None]] = field(default_factory=list)
-    on_close: list[Callable[[], None]] = field(default_factory=list)
+    on_open: list[Callable[[], object]] = field(default_factory=list)
+    on_close: list[Callable[[], object]] = field(default_factory=list)
     controller_listener: Callable[[str, HandSample, bool], None] | None = None
+    task: Any = None
 
     def open(self) -> None:
         self.robot.connect()
@@ -376,7 +379,7 @@ class Rig:
         _quietly(self.robot.close, "robot")
 
 
-def _quietly(fn: Callable[[], None], what: str) -> None:
+def _quietly(fn: Callable[[], object], what: str) -> None:
     try:
         fn()
     except Exception as exc:

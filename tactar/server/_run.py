@@ -211,7 +211,9 @@ class ServerThread:
         self._sock = listen_socket(settings)
         self.port: int = self._sock.getsockname()[1]
         self._server = uvicorn.Server(_uvicorn_config(self.app, settings, self.cert))
-        self._server.install_signal_handlers = lambda: None  # type: ignore[method-assign]
+        # older uvicorn installs signal handlers (main thread only); newer ones skip them
+        # off the main thread and have no such method
+        self._server.install_signal_handlers = lambda: None  # type: ignore[attr-defined]
         self._thread = threading.Thread(target=self._run, name="tactar-server", daemon=True)
         self._timeout_s = startup_timeout_s
         self.error: BaseException | None = None

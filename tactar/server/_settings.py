@@ -96,6 +96,10 @@ class ServeSettings(_Strict):
     sim: bool | None = Field(default=None, description="None: sim when no sensors configured")
     bimanual: bool = False
     task: str | None = Field(default=None, description="sim task name (tactar.sim tasks)")
+    seed: int = Field(default=0, ge=0, le=2**31 - 1,
+                      description="seed of the sim task (object placement, perturbations)")
+    variation: Literal["none", "before-contact", "after-contact"] = Field(
+        default="none", description="the sim task's test-time perturbation")
     sim_tactile: bool = Field(default=True, description="simulated tactile pads (sim only)")
     sim_cameras: bool = Field(default=True, description="simulated wrist cameras (sim only)")
     web_dir: Path | None = Field(

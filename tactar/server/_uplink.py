@@ -163,7 +163,9 @@ class Uplink:
             return  # stale or duplicated frame
         client.last_seq = msg.seq
         try:
-            hands = {name: self._hand_sample(h) for name, h in msg.hands.items()}
+            hands: dict[str, HandSample] = {
+                name: self._hand_sample(h) for name, h in msg.hands.items()
+            }
         except ValueError as exc:
             self.error(client, "invalid_value", f"bad controller pose: {exc}", msg.seq)
             core.teleop.release_all("invalid controller pose")

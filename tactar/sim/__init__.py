@@ -14,6 +14,7 @@ Offscreen rendering needs an OpenGL backend: without a display, ``MUJOCO_GL`` de
 """
 
 import os
+from typing import Any
 
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"  # must happen before mujoco is first imported
@@ -26,11 +27,11 @@ from tactar.sim._scene import BIMANUAL, SINGLE_ARM, ArmMount, SceneSpec, build_m
 from tactar.sim._tactile import SimTactileSensor, SimTactileSource, TactileSample
 
 
-def view_task(*args: object, **kwargs: object) -> object:
+def view_task(*args: Any, **kwargs: Any) -> None:
     """Open the MuJoCo viewer on a task (needs a display); see :mod:`tactar.sim._view`."""
     from tactar.sim._view import view_task as view
 
-    return view(*args, **kwargs)  # type: ignore[arg-type]
+    view(*args, **kwargs)
 
 
 __all__ = [

@@ -455,10 +455,10 @@ class SimRobot(Robot):
         ang = _norm(rv)
         if ang < 1e-12:
             return
-        step = min(ang, self.limits.max_angular_speed_rad_s * dt)
+        step_rad = min(ang, self.limits.max_angular_speed_rad_s * dt)
         axis = rv / ang
         K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        a.sp_rot = (np.eye(3) + np.sin(step) * K + (1 - np.cos(step)) * (K @ K)) @ a.sp_rot
+        a.sp_rot = (np.eye(3) + np.sin(step_rad) * K + (1 - np.cos(step_rad)) * (K @ K)) @ a.sp_rot
 
     def _tick(self) -> None:
         m, d = self.model, self.data

@@ -177,7 +177,8 @@ class SimTactileSensor:
         self.robot = robot
         self.arm = arm
         self.side = side
-        self.profile = load_profile(profile or PAD_PROFILES[0 if side == "a" else 1])
+        chosen = profile or PAD_PROFILES[0 if side == "a" else 1]
+        self.profile = chosen if isinstance(chosen, SensorProfile) else load_profile(chosen)
         self.name = f"{arm}/{self.profile.name}"
         self.stiffness = GEL_STIFFNESS.get(self.profile.name, GelStiffness())
         self.model = MarkerFieldModel(self.profile)
@@ -257,8 +258,8 @@ class SimTactileSensor:
         R = d.site_xmat[self._site].reshape(3, 3)
         origin = d.site_xpos[self._site]
         f6 = np.empty((rows.size, 6))
-        for k, i in enumerate(rows):
-            mujoco.mj_contactForce(m, d, int(i), f6[k])
+        for j, i in enumerate(rows):
+            mujoco.mj_contactForce(m, d, int(i), f6[j])
         frames = d.contact.frame.reshape(-1, 3, 3)[rows]  # rows: normal, t1, t2 (world)
         sign = np.where(geoms[rows, 1] == self._geom, 1.0, -1.0)  # force on the pad
         f_gel = sign[:, None] * np.einsum("kj,kji,il->kl", f6[:, :3], frames, R)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -19,9 +21,9 @@ def to_grey(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
     if image.ndim == 2:
         return image
     if image.ndim == 3 and image.shape[2] == 3:
-        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        return cast("NDArray[np.uint8]", cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
     if image.ndim == 3 and image.shape[2] == 4:
-        return cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY)
+        return cast("NDArray[np.uint8]", cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY))
     if image.ndim == 3 and image.shape[2] == 1:
         return image[:, :, 0]
     raise InputError(f"expected a grey, BGR or BGRA image, got an array of shape {image.shape}")
@@ -68,4 +70,5 @@ def to_working_image(image: NDArray[np.uint8], profile: SensorProfile) -> NDArra
     if (ch, cw) == (height, width):
         return np.ascontiguousarray(cropped)
     interpolation = cv2.INTER_AREA if cw > width else cv2.INTER_LINEAR
-    return cv2.resize(cropped, (width, height), interpolation=interpolation)
+    resized = cv2.resize(cropped, (width, height), interpolation=interpolation)
+    return cast("NDArray[np.uint8]", resized)

@@ -9,6 +9,7 @@ patch around it, which is unbiased for symmetric blurred dots.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import cv2
 import numpy as np
@@ -62,7 +63,9 @@ class MarkerDetector:
 
     def detect(self, grey: NDArray[np.uint8]) -> NDArray[np.float64]:
         """Marker centres (M, 2) pixel (x, y) in a grey (H, W) uint8 image, any order."""
-        darkness = cv2.morphologyEx(grey, cv2.MORPH_BLACKHAT, self._kernel)
+        darkness = cast(
+            "NDArray[np.uint8]", cv2.morphologyEx(grey, cv2.MORPH_BLACKHAT, self._kernel)
+        )
         self.last_darkness = darkness
         # blobs are found at half resolution (4x fewer pixels, noise averaged away);
         # the sub-pixel centre comes from the full-resolution darkness in _refine
@@ -89,11 +92,12 @@ class MarkerDetector:
         return self._refine(darkness, coarse, 0.5 * threshold)
 
     def _refine(
-        self, darkness: NDArray[np.uint8], coarse: NDArray[np.float64], floor: float
+        self, darkness: NDArray[np.uint8], coarse: NDArray[np.floating], floor: float
     ) -> NDArray[np.float64]:
         half = self._half
         # subtract the noise floor with saturation at 0 on the whole (small) image at once
-        above = cv2.subtract(darkness, round(floor))
+        # a Python number is an OpenCV Scalar here; the stubs only list arrays
+        above = cv2.subtract(darkness, round(floor))  # type: ignore[call-overload]
         padded = cv2.copyMakeBorder(above, half, half, half, half, cv2.BORDER_CONSTANT, value=0)
         pw = padded.shape[1]
         if self._padded_width != pw:

@@ -13,6 +13,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import cv2
 import numpy as np
@@ -90,7 +91,8 @@ def draw_overlay(
     scale: float = 3.0,
 ) -> NDArray[np.uint8]:
     """Arrows from D0 to D0 + scale*F; green = detected, orange = inferred."""
-    canvas = image.copy() if image.ndim == 3 else cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    canvas = (image.copy() if image.ndim == 3
+              else cast("NDArray[np.uint8]", cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)))
     for (x0, y0), (dx, dy), ok in zip(reference, flow, valid, strict=True):
         colour = (60, 220, 60) if ok else (0, 140, 255)
         start = (round(x0 * 16), round(y0 * 16))
@@ -176,7 +178,7 @@ def track_input(
             tmp_video = video_out.with_name(video_out.stem + ".partial" + video_out.suffix)
             height, width = profile.image_shape
             writer = cv2.VideoWriter(
-                str(tmp_video), cv2.VideoWriter_fourcc(*"mp4v"), profile.fps, (width, height)
+                str(tmp_video), cv2.VideoWriter.fourcc(*"mp4v"), profile.fps, (width, height)
             )
             if not writer.isOpened():
                 raise InputError(f"cannot write a video to {video_out}")
@@ -196,7 +198,7 @@ def track_input(
             )
         finally:
             if progress is not None:
-                progress.close()  # type: ignore[attr-defined]
+                progress.close()
             if writer is not None:
                 writer.release()
     if tmp_video is not None and video_out is not None:

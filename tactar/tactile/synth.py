@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal, get_args
+from typing import Literal, TypedDict, get_args
 
 import cv2
 import numpy as np
@@ -92,7 +92,7 @@ def _points(name: str, points: ArrayLike) -> NDArray[np.float64]:
 def _per_marker(name: str, values: ArrayLike | None, n: int, dtype: type) -> NDArray | None:
     if values is None:
         return None
-    arr = np.asarray(values, dtype=dtype)
+    arr: NDArray = np.asarray(values, dtype=dtype)
     if arr.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), one value per marker, got {arr.shape}")
     return arr
@@ -815,7 +815,13 @@ def synthetic_sequence(
     return SyntheticSequence(images, positions, reference, visible, contacts)
 
 
-def _degraded_options() -> dict[str, float]:
+class _RenderOptions(TypedDict, total=False):
+    blur_sigma_px: float
+    noise_sigma: float
+    uneven_lighting: float
+
+
+def _degraded_options() -> _RenderOptions:
     return {
         "blur_sigma_px": _DEGRADED_BLUR_SIGMA_PX,
         "noise_sigma": _DEGRADED_NOISE_SIGMA,

@@ -152,6 +152,8 @@ class MarkerTracker:
         markers = self.profile.markers
         assert markers is not None
         detections = self.detector.detect(grey)
+        rows: int | None
+        cols: int | None
         if self.config.grid == "profile":
             rows, cols = markers.rows, markers.cols
         else:

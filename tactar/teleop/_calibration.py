@@ -22,7 +22,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from tactar.errors import ConfigError
-from tactar.geometry import R_ROBOT_FROM_XR, Transform, vector_norm, xr_pose_to_robot
+from tactar.geometry import (
+    R_ROBOT_FROM_XR,
+    Transform,
+    robot_pose_to_xr,
+    vector_norm,
+    xr_pose_to_robot,
+)
 from tactar.teleop._config import MAX_REACH_M
 
 CALIBRATION_FILE = "xr_world.json"
@@ -76,6 +82,11 @@ class XRCalibration:
     def controller_in_world(self, position_xr: ArrayLike, quat_xyzw: ArrayLike) -> Transform:
         """A WebXR grip pose (local-floor, xyzw) as ``T_world_ctrl``."""
         return self._T_cal @ xr_pose_to_robot(position_xr, quat_xyzw)
+
+    def controller_in_xr(self, T_world_ctrl: Transform) -> tuple[np.ndarray, np.ndarray]:
+        """The inverse of :meth:`controller_in_world`: the WebXR grip pose (local-floor
+        position, ``[x, y, z, w]`` quaternion) that maps to ``T_world_ctrl``."""
+        return robot_pose_to_xr(self._T_cal.inverse() @ T_world_ctrl)
 
     def tcp_in_xr(self, T_world_tcp: Transform) -> Transform:
         """``T_xr_tcp``: maps TCP-frame points into local-floor (for rendering)."""

@@ -120,7 +120,7 @@ def random_offset(rng: np.random.Generator, *, min_m: float, max_m: float, axes:
     """A random displacement with length in [min_m, max_m] in the span of ``axes`` (k, 3)."""
     axes = np.atleast_2d(axes)
     v = axes.T @ rng.normal(size=axes.shape[0])
-    v /= max(np.linalg.norm(v), 1e-9)
+    v /= max(float(np.linalg.norm(v)), 1e-9)
     return v * rng.uniform(min_m, max_m)
 
 
