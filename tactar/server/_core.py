@@ -52,8 +52,7 @@ class ServerCore:
             settings.calibration_dir, xr_origin_in_world_m=settings.teleop.xr_origin_in_world_m
         )
         if rig.wrench_profile is not None:
-            rig.feeds += [WrenchFeed(self.robot, arm, rig.wrench_profile,
-                                     rate_hz=settings.streams.state_hz)
+            rig.feeds += [WrenchFeed(arm, rig.wrench_profile, rate_hz=settings.streams.state_hz)
                           for arm in self.robot.arm_names]
         self.uplink = Uplink(self)
         self.teleop = Teleoperator(self.robot, settings.teleop, on_action=self.uplink.on_action)

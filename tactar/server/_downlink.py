@@ -159,6 +159,7 @@ class Downlink:
             for feed in core.rig.feeds:
                 if feed.arm == arm:
                     feed.observe_gripper(float(st.gripper_width_m), float(st.gripper_force_n))
+                    feed.observe_state(st)
         echo = None
         controller_id = core.arbiter.controller_id
         if core.uplink.echo is not None and controller_id is not None:

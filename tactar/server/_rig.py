@@ -20,7 +20,7 @@ import numpy as np
 
 from tactar.camera import FrameSource
 from tactar.errors import SourceDisconnected
-from tactar.robot import Robot
+from tactar.robot import ArmState, Robot
 from tactar.tactile import ArrowField, MarkerFrame, SensorProfile
 from tactar.tactile.baseline import DisplayArrows
 from tactar.teleop import HandSample
@@ -70,6 +70,9 @@ class ArrowFeed(abc.ABC):
 
     def observe_gripper(self, width_m: float, force_n: float) -> None:  # noqa: B027
         """The arm's measured gripper (for the display re-zero); optional."""
+
+    def observe_state(self, state: ArmState) -> None:  # noqa: B027
+        """The arm's whole state, every state tick (control thread); optional."""
 
 
 def deliver_tracked(name: str, publish: Publish, callbacks: list[Callable[[MarkerFrame], None]],
@@ -133,57 +136,43 @@ class TactileFeed(ArrowFeed):
 
 
 class WrenchFeed(ArrowFeed):
-    """An arm's TCP wrench as a force sensor: one force and one torque arrow, read from the
-    robot at ``rate_hz`` on its own thread (a force/torque sensor is a feed like the
-    tactile ones: the page draws it the same way)."""
+    """An arm's TCP wrench as a force sensor: one force and one torque arrow (a force/torque
+    sensor is a feed like the tactile ones; the page draws it the same way). It publishes
+    from the state tick, with the arm state the tick has just read (no thread of its own,
+    no second robot read)."""
 
     kind = "force"
 
-    def __init__(self, robot: Robot, arm: str, profile: SensorProfile, *,
-                 rate_hz: float) -> None:
-        self.robot = robot
+    def __init__(self, arm: str, profile: SensorProfile, *, rate_hz: float) -> None:
         self.arm = arm
         self.name = f"{arm}/wrench"
         self.profile = profile
         self.rate_hz = float(rate_hz)
         self.marker_count = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.errors = 0
+        self._publish: Publish | None = None
+        self._index = 0
 
     def start(self, publish: Publish) -> None:
-        self._thread = threading.Thread(target=self._run, args=(publish,),
-                                        name=f"wrench-{self.arm}", daemon=True)
-        self._thread.start()
+        self._publish = publish
 
-    def _run(self, publish: Publish) -> None:
+    def observe_state(self, state: ArmState) -> None:
         from tactar.tactile.field import wrench_arrows
 
-        period_s = 1.0 / self.rate_hz
-        next_t = time.monotonic()
-        index = 0
-        while not self._stop.wait(max(0.0, next_t - time.monotonic())):
-            next_t += period_s
-            if next_t < time.monotonic() - period_s:  # fell behind: do not burst
-                next_t = time.monotonic() + period_s
-            try:
-                wrench = np.asarray(self.robot.get_state(self.arm).wrench_tcp)
-                field = wrench_arrows(self.profile, wrench)
-            except Exception as exc:  # a robot that cannot be read must not end the feed
-                self.errors += 1
-                if self.errors == 1:
-                    log.warning("wrench %s unreadable: %s", self.arm, exc)
-                continue
-            index += 1
-            publish(ArrowSample(time.monotonic_ns(), index, field, 0))
+        publish = self._publish
+        if publish is None:
+            return
+        try:
+            field = wrench_arrows(self.profile, np.asarray(state.wrench_tcp))
+        except ValueError:  # a non-finite wrench: nothing to draw
+            return
+        self._index += 1
+        publish(ArrowSample(time.monotonic_ns(), self._index, field, 0))
 
     def reset_reference(self) -> None:
         """A force sensor has no tactile reference."""
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._publish = None
 
 
 class CameraFeed:
