@@ -38,6 +38,18 @@ def register(app: typer.Typer) -> None:
             help="fast-policy input: tactile, force or auto")] = "auto",
         cameras: Annotated[bool, typer.Option(
             "--cameras/--no-cameras", help="use the dataset's camera images")] = True,
+        objects: Annotated[bool, typer.Option(
+            "--objects/--no-objects",
+            help="observe the task objects' poses when the dataset has them")] = True,
+        policy: Annotated[str, typer.Option(
+            help="rdp (Reactive Diffusion Policy) or dp (Diffusion Policy, the baseline)")
+        ] = "rdp",
+        tokenizer: Annotated[str, typer.Option(
+            help="rdp's tokenizer: asymmetric (reads the feedback) or symmetric (ablation)")
+        ] = "asymmetric",
+        trajectory: Annotated[str, typer.Option(
+            help="actions relative to the TCP at the last observation, or absolute (ablation)")
+        ] = "relative",
         tokenizer_epochs: Annotated[int, typer.Option(help="stage 1 epochs")] = 300,
         diffusion_epochs: Annotated[int, typer.Option(help="stage 2 epochs")] = 300,
         batch_size: Annotated[int, typer.Option(help="windows per batch")] = 64,
@@ -50,16 +62,22 @@ def register(app: typer.Typer) -> None:
         device: Annotated[str, typer.Option(help="torch device")] = "cpu",
         as_json: JsonOpt = False,
     ) -> None:
-        """Train a Reactive Diffusion Policy (tokenizer, then latent diffusion) on a zarr export.
+        """Train a Reactive Diffusion Policy (tokenizer, then latent diffusion) on a zarr export,
+        or with --policy dp the Diffusion Policy baseline (actions sampled directly).
 
         Writes RUN/policy.pt, RUN/training.json (figures) and RUN/training.png (curves).
         """
+        from tactar.errors import ConfigError
         from tactar.policy import ModelConfig, TrainConfig, WindowSpec, train_rdp
 
+        if trajectory not in ("relative", "absolute"):
+            raise ConfigError(f"unknown trajectory {trajectory!r}; use relative or absolute")
         cfg = TrainConfig(
             dataset=dataset, out_dir=out or _default_run_dir(), feedback=feedback,
-            cameras=cameras, window=WindowSpec(horizon=horizon),
-            model=ModelConfig(latent_dim=latent_dim, down_dims=_dims(unet_dims)),
+            cameras=cameras, objects=objects,
+            window=WindowSpec(horizon=horizon, relative=trajectory == "relative"),
+            model=ModelConfig(latent_dim=latent_dim, down_dims=_dims(unet_dims), policy=policy,
+                              tokenizer=tokenizer),
             tokenizer_epochs=tokenizer_epochs,
             diffusion_epochs=diffusion_epochs, batch_size=batch_size, val_episodes=val_episodes,
             seed=seed, device=device,

@@ -199,7 +199,7 @@ def select(paths: list[Path], spec: str | None) -> list[Path]:
 
 
 _LABELS = {Stream.ARM_STATE: "arm", Stream.COMMAND: "command", Stream.MARKERS: "markers",
-           Stream.CAMERA: "camera"}
+           Stream.CAMERA: "camera", Stream.OBJECT_POSE: "object"}
 """The exported streams, as reports name them (``arm/main``, ``markers/left``, ...)."""
 
 
@@ -273,6 +273,7 @@ class _EpisodeArrays:
             Stream.COMMAND: self.ep.commands,
             Stream.MARKERS: self.ep.markers,
             Stream.CAMERA: self.ep.cameras,
+            Stream.OBJECT_POSE: self.ep.objects,
         }
         return tracks[stream.stream][stream.name].time_ns
 
@@ -319,6 +320,15 @@ class _EpisodeArrays:
             out[dataset_key(Key.MARKER_OFFSET_EMB, sensor)] = (
                 self.pcas[sensor].transform(flow).astype(np.float32)
             )
+        for name in self._names(Stream.OBJECT_POSE):
+            ob = self.ep.objects[name]
+            if interp:
+                opos = interpolate(ob.position_m, ob.time_ns, q)
+                oquat = interpolate_quat(ob.quat_wxyz, ob.time_ns, q)
+            else:
+                i = nearest_index(ob.time_ns, q)
+                opos, oquat = ob.position_m[i], ob.quat_wxyz[i]
+            out[dataset_key(Key.OBJECT_POSE, name)] = pose9(opos, oquat)
         h, w = self.cfg.image_size_hw
         for cam in self._names(Stream.CAMERA):
             track = self.ep.cameras[cam]

@@ -45,6 +45,7 @@ class FeatureSpec:
         cameras: image keys (``<camera>_img``) of the slow policy.
         sensors: tactile sensors whose ``_marker_offset_emb`` is used (for the live PCA).
         rate_hz: the export's step rate.
+        objects: task objects whose ``_object_pose`` is observed (a tracker on a real rig).
     """
 
     arms: tuple[str, ...]
@@ -53,6 +54,7 @@ class FeatureSpec:
     cameras: tuple[str, ...]
     sensors: tuple[str, ...]
     rate_hz: float
+    objects: tuple[str, ...] = ()
 
     @property
     def action_dim(self) -> int:
@@ -68,7 +70,8 @@ class FeatureSpec:
 
 
 def choose_features(keys: set[str], *, rate_hz: float, feedback: str = "auto",
-                    cameras: bool = True, wrench_obs: bool = True) -> FeatureSpec:
+                    cameras: bool = True, wrench_obs: bool = True,
+                    objects: bool = True) -> FeatureSpec:
     """The default features of a dataset with these ``data/`` keys.
 
     ``feedback``: "tactile" (every ``*_marker_offset_emb``), "force" (every arm's TCP
@@ -103,10 +106,12 @@ def choose_features(keys: set[str], *, rate_hz: float, feedback: str = "auto",
     if wrench_obs:
         proprio += list(wrenches)
     proprio += list(tactile)
+    tracked = names_with(keys, Key.OBJECT_POSE) if objects else ()
+    proprio += [dataset_key(Key.OBJECT_POSE, o) for o in tracked]
     cams = (tuple(dataset_key(Key.IMAGE, c) for c in names_with(keys, Key.IMAGE))
             if cameras else ())
     return FeatureSpec(arms=arms, proprio=tuple(proprio), feedback=fast, cameras=cams,
-                       sensors=sensors, rate_hz=float(rate_hz))
+                       sensors=sensors, rate_hz=float(rate_hz), objects=tracked)
 
 
 # ------------------------------------------------------------------ relative poses

@@ -46,6 +46,11 @@ class ModelConfig:
         train_diffusion_steps / inference_diffusion_steps: DDPM / DDIM steps (paper 100 / 8).
         image_hw: camera images are resized to this (H, W) for the image encoder.
         image_feature_dim: features per camera image.
+        policy: "rdp" (the slow policy samples a latent chunk, the fast tokenizer decodes it
+            step by step with the feedback) or "dp" (Diffusion Policy, the paper's baseline:
+            the diffusion samples the action chunk itself, executed open loop).
+        tokenizer: "asymmetric" (the decoder reads the feedback: RDP) or "symmetric" (the
+            paper's ablation: a plain VAE tokenizer, no feedback).
     """
 
     hidden_dim: int = 32
@@ -58,6 +63,19 @@ class ModelConfig:
     inference_diffusion_steps: int = 8
     image_hw: tuple[int, int] = (96, 128)
     image_feature_dim: int = 64
+    policy: str = "rdp"
+    tokenizer: str = "asymmetric"
+
+    def __post_init__(self) -> None:
+        if self.policy not in ("rdp", "dp"):
+            raise InputError(f"unknown policy {self.policy!r}; use rdp or dp")
+        if self.tokenizer not in ("asymmetric", "symmetric"):
+            raise InputError(f"unknown tokenizer {self.tokenizer!r}; use asymmetric or symmetric")
+
+    @property
+    def uses_feedback(self) -> bool:
+        """The fast policy reads the feedback at every step (RDP's asymmetric tokenizer)."""
+        return self.policy == "rdp" and self.tokenizer == "asymmetric"
 
 
 class RDPModel(nn.Module):
@@ -66,10 +84,15 @@ class RDPModel(nn.Module):
     def __init__(self, features: FeatureSpec, window: WindowSpec, model: ModelConfig,
                  proprio_dim: int, feedback_dim: int) -> None:
         super().__init__()
-        self.tokenizer = AsymmetricTokenizer(TokenizerConfig(
-            action_dim=features.action_dim, feedback_dim=feedback_dim, horizon=window.horizon,
-            downsample=model.downsample, hidden_dim=model.hidden_dim,
-            latent_dim=model.latent_dim, kl_weight=model.kl_weight))
+        self.tokenizer: AsymmetricTokenizer | None = None
+        latent_steps, latent_dim = window.horizon, features.action_dim  # DP: actions themselves
+        if model.policy == "rdp":
+            self.tokenizer = AsymmetricTokenizer(TokenizerConfig(
+                action_dim=features.action_dim,
+                feedback_dim=feedback_dim if model.uses_feedback else 0,
+                horizon=window.horizon, downsample=model.downsample, hidden_dim=model.hidden_dim,
+                latent_dim=model.latent_dim, kl_weight=model.kl_weight))
+            latent_steps, latent_dim = window.horizon // model.downsample, model.latent_dim
         self.cameras = nn.ModuleDict({
             _module_name(c): ImageEncoder(model.image_feature_dim) for c in features.cameras
         })
@@ -77,7 +100,7 @@ class RDPModel(nn.Module):
         per_step = proprio_dim + model.image_feature_dim * len(features.cameras)
         cond_dim = window.obs_steps * per_step
         self.diffusion = LatentDiffusion(DiffusionConfig(
-            latent_steps=window.horizon // model.downsample, latent_dim=model.latent_dim,
+            latent_steps=latent_steps, latent_dim=latent_dim,
             cond_dim=cond_dim, down_dims=tuple(model.down_dims), kernel_size=model.kernel_size,
             train_steps=model.train_diffusion_steps,
             inference_steps=model.inference_diffusion_steps))
@@ -278,7 +301,8 @@ class RDPPolicy:
         z = self.model.diffusion.sample(cond, generator=self.generator)
         z = z * torch.from_numpy(self.meta.latent_std).to(z) + torch.from_numpy(
             self.meta.latent_mean).to(z)
-        self._state = self.model.tokenizer.start(z)
+        tokenizer = self.model.tokenizer
+        self._state = _Chunk(z, 0) if tokenizer is None else tokenizer.start(z)
         latest = self._history[-1]
         self._base = {a: np.asarray(latest.values[dataset_key(Key.ROBOT_TCP_POSE, a)], np.float32)
                       for a in self.features.arms}
@@ -298,11 +322,18 @@ class RDPPolicy:
         """
         if self._state is None or self.steps_left <= 0:
             raise RuntimeError("no plan left: call plan() first")
-        o = obs if obs is not None else self._history[-1]
-        fb = np.concatenate([np.asarray(o.values[k], np.float32).reshape(-1)
-                             for k in self.features.feedback])
-        fb_t = torch.from_numpy(self.meta.feedback_norm(fb))[None].to(self.device)
-        action, self._state = self.model.tokenizer.step(self._state, fb_t)
+        tokenizer = self.model.tokenizer
+        if tokenizer is None:  # Diffusion Policy: the sampled chunk, open loop
+            action = self._state.actions[:, self._state.step]
+            self._state = _Chunk(self._state.actions, self._state.step + 1)
+        else:
+            fb_t = None
+            if self.meta.model.uses_feedback:
+                o = obs if obs is not None else self._history[-1]
+                fb = np.concatenate([np.asarray(o.values[k], np.float32).reshape(-1)
+                                     for k in self.features.feedback])
+                fb_t = torch.from_numpy(self.meta.feedback_norm(fb))[None].to(self.device)
+            action, self._state = tokenizer.step(self._state, fb_t)
         a = self.meta.action_norm.inverse(action[0].cpu().numpy())
         if not np.all(np.isfinite(a)):
             raise FloatingPointError("the policy produced a non-finite action")
@@ -313,3 +344,11 @@ class RDPPolicy:
         feedback (they are already in the past when the plan arrives)."""
         for _ in range(min(steps, max(0, self.steps_left - 1))):
             self.act()
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    """A Diffusion Policy chunk being executed: (1, T, A) normalised actions, next index."""
+
+    actions: Tensor
+    step: int

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tactar.errors import InputError
+from tactar.geometry import Transform
 from tactar.policy._policy import Observation, RDPPolicy
 from tactar.robot import ArmState, GripperCommand, Robot
 from tactar.schema import Key, dataset_key, parse_dataset_key, pose9_of, transform_of
@@ -30,6 +31,10 @@ class SensorReadings(Protocol):
 
     def camera_rgb(self, camera: str) -> NDArray[np.uint8] | None:
         """Latest RGB image of ``camera`` (its recorded name), or None."""
+
+    def object_pose(self, name: str) -> Transform | None:
+        """Latest pose (robot world frame) of task object ``name`` from the rig's object
+        tracker (motion capture, fiducials), or None when it is not seen."""
 
 
 @dataclass(frozen=True)
@@ -111,6 +116,12 @@ class PolicyRunner:
             if flow is None:  # before the first frame: the unloaded gel
                 flow = np.zeros((pca.marker_count, 2))
             values[dataset_key(Key.MARKER_OFFSET_EMB, sensor)] = pca.transform(flow)
+        for name in f.objects:
+            T = self.readings.object_pose(name)
+            if T is None:
+                raise InputError(f"the policy observes object {name!r} but the rig's tracker "
+                                 "does not see it")
+            values[dataset_key(Key.OBJECT_POSE, name)] = pose9_of(T)
         images = {}
         for key in f.cameras:
             parsed = parse_dataset_key(key)

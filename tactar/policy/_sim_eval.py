@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tactar.errors import ConfigError, InputError
+from tactar.geometry import Transform
 from tactar.policy._policy import RDPPolicy
 from tactar.policy._runner import PolicyRunner, RunnerConfig, RunnerStats
 from tactar.schema import Key, names_with
@@ -101,8 +102,8 @@ class EvalResult:
 class _SimReadings:
     """The simulated pads and cameras under the dataset's names."""
 
-    def __init__(self, sensors: dict[str, Any], cameras: dict[str, Any]) -> None:
-        self.sensors, self.cameras = sensors, cameras
+    def __init__(self, sensors: dict[str, Any], cameras: dict[str, Any], task: Any) -> None:
+        self.sensors, self.cameras, self.task = sensors, cameras, task
 
     def marker_flow(self, sensor: str) -> NDArray[np.floating] | None:
         sample = self.sensors[sensor].latest
@@ -111,6 +112,9 @@ class _SimReadings:
     def camera_rgb(self, camera: str) -> NDArray[np.uint8] | None:
         frame = self.cameras[camera].read()
         return None if frame is None else np.ascontiguousarray(frame.image[:, :, ::-1])
+
+    def object_pose(self, name: str) -> Transform | None:
+        return self.task.object_poses().get(name)
 
 
 def _training_task(policy: RDPPolicy) -> str | None:
@@ -147,7 +151,8 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
                 raise InputError(f"the {task} scene has no {', '.join(absent)} "
                                  "that the policy was trained with")
             policy.reset()
-            score, stats = _run_episode(ep, policy, _SimReadings(sensors, cameras), config, seed)
+            readings = _SimReadings(sensors, cameras, ep.task)
+            score, stats = _run_episode(ep, policy, readings, config, seed)
             scores.append(score)
             plan_ms += stats.plan_ms
             act_ms += stats.act_ms

@@ -43,6 +43,8 @@ class TrainConfig:
         out_dir: where ``policy.pt``, ``training.json`` and ``training.png`` go.
         feedback: fast-policy input: "tactile", "force" or "auto".
         cameras: use the dataset's camera images in the slow policy.
+        objects: observe the task objects' poses (``<name>_object_pose``) when the dataset
+            has them (a tracker on a real rig: motion capture, fiducials).
         window / model: window cutting and network sizes.
         tokenizer_epochs / diffusion_epochs: passes over all windows per stage.
         batch_size, *_lr, *_weight_decay: AdamW with a cosine schedule and warm-up.
@@ -57,6 +59,7 @@ class TrainConfig:
     out_dir: Path
     feedback: str = "auto"
     cameras: bool = True
+    objects: bool = True
     window: WindowSpec = field(default_factory=WindowSpec)
     model: ModelConfig = field(default_factory=ModelConfig)
     tokenizer_epochs: int = 300
@@ -161,7 +164,8 @@ def train_rdp(config: TrainConfig) -> TrainResult:
     rng = np.random.default_rng(config.seed)
     replay = load_replay(config.dataset, image_hw=config.model.image_hw)
     features = choose_features(set(replay.data), rate_hz=replay.rate_hz,
-                               feedback=config.feedback, cameras=config.cameras)
+                               feedback=config.feedback, cameras=config.cameras,
+                               objects=config.objects)
     missing_pca = [s for s in features.sensors if s not in replay.pcas]
     if missing_pca:
         raise InputError(
@@ -184,7 +188,8 @@ def train_rdp(config: TrainConfig) -> TrainResult:
         latent_std=np.ones(config.model.latent_dim, np.float32),
         pcas={s: replay.pcas[s] for s in features.sensors},
         training={"dataset": str(config.dataset), "episodes": replay.episodes,
-                  "task": _main_task(replay.attrs),
+                  "task": _main_task(replay.attrs), "policy": config.model.policy,
+                  "tokenizer": config.model.tokenizer,
                   "val_episodes": [int(e) for e in val_eps], "seed": config.seed},
     )
     train_n, val_n = _normalised(train_w, meta), _normalised(val_w, meta)
@@ -194,7 +199,9 @@ def train_rdp(config: TrainConfig) -> TrainResult:
     ckpt = out / "policy.pt"
     curves: dict[str, list[float]] = {"tokenizer_l1": [], "diffusion_loss": []}
 
-    tok_steps = _train_tokenizer(model, train_n, config, rng, curves)
+    tok_steps = 0
+    if model.tokenizer is not None:
+        tok_steps = _train_tokenizer(model, train_n, config, rng, curves)
     model.eval()
     latents = _encode_all(model, train_n, config)
     meta.latent_mean = latents.mean(axis=(0, 1)).astype(np.float32)
@@ -240,6 +247,8 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
 def _train_tokenizer(model: RDPModel, w: Windows, cfg: TrainConfig, rng: np.random.Generator,
                      curves: dict[str, list[float]]) -> int:
     tok = model.tokenizer
+    assert tok is not None
+    feedback = cfg.model.uses_feedback
     opt = torch.optim.AdamW(tok.parameters(), lr=cfg.tokenizer_lr,
                             weight_decay=cfg.tokenizer_weight_decay)
     per_epoch = math.ceil(len(w) / cfg.batch_size)
@@ -253,7 +262,7 @@ def _train_tokenizer(model: RDPModel, w: Windows, cfg: TrainConfig, rng: np.rand
             for idx in _batches(len(w), cfg.batch_size, rng):
                 b = _tensors(w, idx, cfg.device)
                 set_lr(step)
-                losses = tok.loss(b["actions"], b["feedback"])
+                losses = tok.loss(b["actions"], b["feedback"] if feedback else None)
                 opt.zero_grad(set_to_none=True)
                 losses["loss"].backward()
                 nn.utils.clip_grad_norm_(tok.parameters(), 1.0)
@@ -268,6 +277,10 @@ def _train_tokenizer(model: RDPModel, w: Windows, cfg: TrainConfig, rng: np.rand
 
 @torch.no_grad()
 def _encode_all(model: RDPModel, w: Windows, cfg: TrainConfig) -> np.ndarray:
+    """What the slow policy learns to sample: each chunk's latent (RDP) or the chunk's
+    normalised actions themselves (Diffusion Policy)."""
+    if model.tokenizer is None:
+        return np.asarray(w.actions, dtype=np.float32)
     out = []
     for i in range(0, len(w), 512):
         a = torch.from_numpy(w.actions[i: i + 512]).to(cfg.device)
@@ -330,12 +343,16 @@ def _validate(model: RDPModel, meta: PolicyMeta, w: Windows, cfg: TrainConfig,
     idx = np.linspace(0, len(w) - 1, min(len(w), max_windows)).astype(int)
     b = _tensors(w, idx, cfg.device)
     tok = model.tokenizer
-    recon = tok.decode(tok.encode(b["actions"])[0], b["feedback"])
-    l1 = float((recon - b["actions"]).abs().mean())
+    feedback = b["feedback"] if cfg.model.uses_feedback else None
+    l1 = 0.0
+    if tok is not None:
+        recon = tok.decode(tok.encode(b["actions"])[0], feedback)
+        l1 = float((recon - b["actions"]).abs().mean())
     gen = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
     z = model.diffusion.sample(model.condition(b["proprio"], b["images"]), generator=gen)
     z = z * torch.from_numpy(meta.latent_std).to(z) + torch.from_numpy(meta.latent_mean).to(z)
-    pred = meta.action_norm.inverse(tok.decode(z, b["feedback"]).cpu().numpy())
+    chunk = z if tok is None else tok.decode(z, feedback)
+    pred = meta.action_norm.inverse(chunk.cpu().numpy())
     true = meta.action_norm.inverse(b["actions"].cpu().numpy())
     pos = [slice(10 * i, 10 * i + 3) for i in range(len(meta.features.arms))]
     err = np.concatenate([np.linalg.norm(pred[..., s] - true[..., s], axis=-1).ravel()

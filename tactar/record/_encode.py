@@ -20,6 +20,7 @@ from tactar.schema import (
     EventMessage,
     JointStateMessage,
     MarkerMessage,
+    ObjectPoseMessage,
     Stream,
     compressed_image_bytes,
     dumps,
@@ -129,6 +130,10 @@ class MessageEncoder:
             t, names, position = args
             f.add(data_topic, JointStateMessage.schema,
                   dumps(JointStateMessage.encode(t, names, position)), log_ns=t, publish_ns=pub)
+        elif stream is Stream.OBJECT_POSE:
+            t, T = args
+            f.add(data_topic, ObjectPoseMessage.schema, dumps(ObjectPoseMessage.encode(t, T)),
+                  log_ns=t, publish_ns=pub)
         elif stream is Stream.EVENTS:
             t, event, detail = args
             f.add(data_topic, EventMessage.schema, dumps(EventMessage.encode(t, event, detail)),

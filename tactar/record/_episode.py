@@ -25,6 +25,8 @@ from tactar.schema import (
     JointTrack,
     MarkerMessage,
     MarkerTrack,
+    ObjectPoseMessage,
+    ObjectTrack,
     Stream,
     parse_topic,
 )
@@ -35,6 +37,7 @@ _DECODERS = {
     Stream.MARKERS: ("markers", MarkerMessage.decode),
     Stream.JOINTS: ("joints", JointStateMessage.decode),
     Stream.CONTROLLER_INPUT: ("controllers", ControllerMessage.decode),
+    Stream.OBJECT_POSE: ("objects", ObjectPoseMessage.decode),
 }
 
 
@@ -49,7 +52,8 @@ class Episode:
             episode was cut short and not repaired.
         complete: the file was finalised (or repaired into a finalised file).
         salvage_error: where reading of an unfinished file stopped.
-        arms, commands, markers, cameras, tactile_images, controllers: tracks by name.
+        arms, commands, markers, cameras, tactile_images, controllers, joints, objects:
+            tracks by name.
         events: (time_ns, name, detail) in time order.
         counts: messages per topic.
     """
@@ -66,6 +70,7 @@ class Episode:
     tactile_images: dict[str, ImageTrack] = field(default_factory=dict)
     controllers: dict[str, ControllerTrack] = field(default_factory=dict)
     joints: dict[str, JointTrack] = field(default_factory=dict)
+    objects: dict[str, ObjectTrack] = field(default_factory=dict)
     events: list[tuple[int, str, dict[str, Any]]] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
 

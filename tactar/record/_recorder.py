@@ -517,6 +517,10 @@ class Recorder:
         self._put(Stream.CONTROLLER_INPUT, hand,
                   (t, T_world_controller, float(trigger), float(squeeze), tuple(buttons), engaged))
 
+    def write_object_pose(self, name: str, T_world_object: Transform, time_ns: int) -> None:
+        """A task object's pose (robot world frame), e.g. from a motion-capture tracker."""
+        self._put(Stream.OBJECT_POSE, name, (int(time_ns), T_world_object))
+
     def write_event(
         self, name: str, detail: Mapping[str, Any] | None = None, *, time_ns: int | None = None
     ) -> None:

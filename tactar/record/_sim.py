@@ -187,6 +187,8 @@ def record_loop(ep: Any, rec: Recorder, *, seconds: float, drive: Callable[[int]
             next_joints += joint_period
             for arm in robot.arm_names:
                 rec.write_joint_state(arm, joint_names[arm], robot.data.qpos[joint_adr[arm]], t)
+            for name, T in task.object_poses().items():
+                rec.write_object_pose(name, T, t)
         for name, s in sensors.items():
             sample = s.latest
             if sample is not None and sample.index != seen_tactile[name]:

@@ -179,6 +179,15 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         },
         "joint positions, for drawing the robot bodies",
     ),
+    "tactar.ObjectPose": _obj(
+        "tactar.ObjectPose",
+        {
+            "time_ns": {"type": "integer"},
+            "position_m": _arr(_NUM, "object frame origin in the robot world frame (z-up), m"),
+            "quat_wxyz": _arr(_NUM, "object orientation, rotation world <- object"),
+        },
+        "pose of a task object, as a motion-capture or fiducial tracker would give it",
+    ),
     "tactar.Event": _obj(
         "tactar.Event",
         {"time_ns": {"type": "integer"}, "name": _STR, "detail": {"type": "object"}},
@@ -459,6 +468,16 @@ class JointTrack:
     position: F64
 
 
+@dataclass(frozen=True)
+class ObjectTrack:
+    """Poses of one task object: ``time_ns`` (T,), ``position_m`` (T, 3), ``quat_wxyz``
+    (T, 4), robot world frame."""
+
+    time_ns: I64
+    position_m: F64
+    quat_wxyz: F64
+
+
 
 
 # --------------------------------------------------------------------- data messages
@@ -660,3 +679,21 @@ class EventMessage:
     def decode(msgs: Sequence[dict[str, Any]]) -> list[tuple[int, str, dict[str, Any]]]:
         return sorted(((int(d["time_ns"]), d["name"], d.get("detail", {})) for d in msgs),
                       key=lambda e: e[0])
+
+
+class ObjectPoseMessage:
+    """``/object/<name>/pose``: a task object's pose in the robot world frame."""
+
+    stream: ClassVar[Stream] = Stream.OBJECT_POSE
+    schema: ClassVar[str] = "tactar.ObjectPose"
+
+    @staticmethod
+    def encode(time_ns: int, T_world_object: Transform) -> dict[str, Any]:
+        return {"time_ns": int(time_ns), "position_m": T_world_object.position.tolist(),
+                "quat_wxyz": T_world_object.quat_wxyz.tolist()}
+
+    @staticmethod
+    def decode(msgs: Sequence[dict[str, Any]]) -> ObjectTrack:
+        t, (pos, quat) = _columns(msgs, "position_m", "quat_wxyz")
+        return ObjectTrack(t, np.asarray(pos, dtype=np.float64).reshape(-1, 3),
+                           np.asarray(quat, dtype=np.float64).reshape(-1, 4))

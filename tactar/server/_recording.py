@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from typing import Protocol, cast
+from typing import Any, Protocol, cast
 
 from tactar.server._rig import Rig
 from tactar.tactile import MarkerFrame, SensorProfile
@@ -78,7 +78,26 @@ def attach_recorder(
         )
 
     rig.controller_listener = on_controller
+    if rig.task is not None and hasattr(robot, "add_tick_callback"):
+        _record_objects(robot, rig.task, recorder)
     rig.recorder = recorder  # type: ignore[assignment]
     rig.on_open.extend([recorder.open, sampler.start])
     rig.on_close[:0] = [sampler.close, recorder.close]
     return recorder
+
+
+def _record_objects(robot: Any, task: Any, recorder: Any, rate_hz: float = 30.0) -> None:
+    """A simulated task's object poses at ``rate_hz`` while an episode is open, taken on the
+    simulation thread (a consistent state; the recorder's write only queues)."""
+    period_ns = round(1e9 / rate_hz)
+    due = {"t": 0}
+
+    def on_tick(sim: Any) -> None:
+        t = sim.time_ns
+        if not recorder.recording or t < due["t"]:
+            return
+        due["t"] = t + period_ns
+        for name, T in task.object_poses().items():
+            recorder.write_object_pose(name, T, t)
+
+    robot.add_tick_callback(on_tick)

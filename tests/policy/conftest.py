@@ -32,4 +32,5 @@ def trained(wipe_zarr: Path, tmp_path_factory: pytest.TempPathFactory) -> TrainR
     out = tmp_path_factory.mktemp("policy-run")
     return train_rdp(TrainConfig(dataset=wipe_zarr, out_dir=out, model=TINY_MODEL,
                                  window=WindowSpec(horizon=16), tokenizer_epochs=25,
-                                 diffusion_epochs=25, batch_size=64, progress=False))
+                                 diffusion_epochs=25, batch_size=64, progress=False,
+                                 objects=False))

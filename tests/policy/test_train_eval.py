@@ -94,7 +94,7 @@ def test_runner_drives_the_simulated_arm_through_the_robot_interface(
     policy = RDPPolicy.load(trained.checkpoint)
     with open_episode("wipe", seed=77, tactile_images=False, cameras=False) as ep:
         sensors, _ = stream_names(ep)
-        runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, {}),
+        runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, {}, ep.task),
                               RunnerConfig(execute_steps=8))
         start = ep.robot.get_state("main").T_world_tcp.position.copy()
         period = round(1e9 / 24)
@@ -122,7 +122,7 @@ def test_a_broken_policy_holds_the_arm(trained: TrainResult) -> None:
         policy.model.tokenizer.head.bias.fill_(float("nan"))
     with open_episode("wipe", seed=5, tactile_images=False, cameras=False) as ep:
         sensors, _ = stream_names(ep)
-        runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, {}))
+        runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, {}, ep.task))
         before = ep.robot.get_state("main").T_world_tcp.position.copy()
         with pytest.raises(FloatingPointError):
             runner.step()
@@ -142,7 +142,7 @@ def test_contact_force_over_the_limit_stops_the_policy(trained: TrainResult) -> 
     with open_episode("wipe", seed=5, tactile_images=False, cameras=False) as ep:
         robot = ep.robot
         sensors, _ = stream_names(ep)
-        runner = PolicyRunner(policy, robot, _SimReadings(sensors, {}),
+        runner = PolicyRunner(policy, robot, _SimReadings(sensors, {}, ep.task),
                               RunnerConfig(max_contact_force_n=10.0))
         runner.step()  # free space: it acts
         assert runner.stopped is None and runner.stats.steps == 1
@@ -177,6 +177,9 @@ class _NoReadings:
         return None
 
     def camera_rgb(self, camera: str) -> None:
+        return None
+
+    def object_pose(self, name: str) -> None:
         return None
 
 
@@ -239,3 +242,71 @@ def test_impossible_network_shapes_are_config_errors(wipe_zarr: Path, tmp_path: 
     with pytest.raises(ConfigError, match="halve 3 times"):
         TrainConfig(dataset=wipe_zarr, out_dir=tmp_path, window=WindowSpec(horizon=16),
                     model=ModelConfig(down_dims=(8, 16, 32, 64)))
+
+
+def _tiny(wipe_zarr: Path, out: Path, **model: object) -> RDPPolicy:
+    from tactar.policy import ModelConfig, TrainConfig, WindowSpec, train_rdp
+
+    cfg = TrainConfig(dataset=wipe_zarr, out_dir=out, window=WindowSpec(horizon=16),
+                      model=ModelConfig(hidden_dim=16, latent_dim=4, down_dims=(16, 32),
+                                        **model),  # type: ignore[arg-type]
+                      tokenizer_epochs=2, diffusion_epochs=2, progress=False)
+    return RDPPolicy.load(train_rdp(cfg).checkpoint)
+
+
+def _acts_under_two_feedbacks(policy: RDPPolicy, replay, row: int) -> tuple[np.ndarray, ...]:
+    outs = []
+    for scale in (0.0, 5.0):
+        policy.reset()
+        obs = _row_observation(replay, policy, row)
+        policy.observe(obs)
+        torch.manual_seed(0)
+        policy.generator.manual_seed(0)
+        policy.plan()
+        fb = Observation({k: (np.asarray(v) * scale if k in policy.features.feedback else v)
+                          for k, v in obs.values.items()})
+        outs.append(np.concatenate([np.concatenate([p, [w]])
+                                    for p, w in policy.act(fb).values()]))
+    return tuple(outs)
+
+
+def test_diffusion_policy_baseline_samples_actions_and_ignores_feedback(
+        wipe_zarr: Path, tmp_path: Path) -> None:
+    """--policy dp: no tokenizer; the chunk is sampled in action space and run open loop."""
+    policy = _tiny(wipe_zarr, tmp_path / "dp", policy="dp")
+    assert policy.model.tokenizer is None
+    assert policy.meta.training["policy"] == "dp"
+    replay = load_replay(wipe_zarr)
+    a, b = _acts_under_two_feedbacks(policy, replay, 40)
+    np.testing.assert_allclose(a, b)  # touch does not change what it does
+    assert policy.steps_left == policy.horizon - 1
+
+
+def test_symmetric_tokenizer_ignores_feedback_asymmetric_reads_it(
+        wipe_zarr: Path, tmp_path: Path) -> None:
+    replay = load_replay(wipe_zarr)
+    sym = _tiny(wipe_zarr, tmp_path / "sym", tokenizer="symmetric")
+    a, b = _acts_under_two_feedbacks(sym, replay, 40)
+    np.testing.assert_allclose(a, b)
+    asym = _tiny(wipe_zarr, tmp_path / "asym")
+    a, b = _acts_under_two_feedbacks(asym, replay, 40)
+    assert np.abs(a - b).max() > 1e-6  # the fast policy reacts to the feedback
+
+
+def test_the_policy_observes_the_task_objects(wipe_zarr: Path, tmp_path: Path) -> None:
+    from tactar.policy._sim_eval import _SimReadings
+    from tactar.record._sim import stream_names
+    from tactar.sim import open_episode
+
+    policy = _tiny(wipe_zarr, tmp_path / "objects")
+    assert policy.features.objects == ("eraser", "vase")
+    assert "vase_object_pose" in policy.features.proprio
+    with open_episode("wipe", seed=5, tactile_images=False, cameras=False) as ep:
+        sensors, _ = stream_names(ep)
+        runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, {}, ep.task))
+        obs = runner.observation()
+        vase = ep.task.object_poses()["vase"].position
+        np.testing.assert_allclose(obs.values["vase_object_pose"][:3], vase, atol=1e-9)
+        blind = PolicyRunner(policy, ep.robot, _NoReadings())
+        with pytest.raises(InputError, match="tracker does not see it"):
+            blind.observation()

@@ -136,6 +136,9 @@ class SimTask(abc.ABC):
     name: ClassVar[str]
     arms: ClassVar[tuple[ArmMount, ...]] = SINGLE_ARM
     default_seconds: ClassVar[float] = 10.0
+    objects: ClassVar[tuple[str, ...]] = ()
+    """The bodies whose poses a tracker on a real rig (motion capture, fiducials) would
+    give: recorded as ``/object/<name>/pose``, exported as ``<name>_object_pose``."""
 
     def __init__(self, *, variation: str = "none", seed: int = 0) -> None:
         if variation not in VARIATIONS:
@@ -173,6 +176,19 @@ class SimTask(abc.ABC):
     def info(self) -> dict[str, Any]:
         """Task-specific metrics for the run summary (JSON-able)."""
         return {}
+
+    def object_poses(self) -> dict[str, Transform]:
+        """Poses of :attr:`objects` in the robot world frame, now (hold the robot lock or
+        call from the simulation thread)."""
+        robot = self.robot
+        if robot is None:
+            return {}
+        d = robot.data
+        out = {}
+        for name in self.objects:
+            bid = robot.model.body(name).id
+            out[name] = Transform(position=d.xpos[bid].copy(), quat_wxyz=d.xquat[bid].copy())
+        return out
 
     def attach(self, robot: SimRobot) -> None:
         self.robot = robot

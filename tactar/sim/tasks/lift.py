@@ -55,6 +55,7 @@ R_LIFT = R_DOWN @ np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 class LiftTask(SimTask):
     name: ClassVar[str] = "lift"
+    objects: ClassVar[tuple[str, ...]] = ("cup",)
     arms = BIMANUAL
     default_seconds: ClassVar[float] = 12.0
 

@@ -49,6 +49,7 @@ FORCE_GAIN_M_PER_NS = 0.002
 
 class PeelTask(SimTask):
     name: ClassVar[str] = "peel"
+    objects: ClassVar[tuple[str, ...]] = ("peeler", "cucumber")
     default_seconds: ClassVar[float] = 12.0
 
     def __init__(self, *, variation: str = "none", seed: int = 0) -> None:

@@ -57,6 +57,7 @@ def mark_positions() -> np.ndarray:
 
 class WipeTask(SimTask):
     name: ClassVar[str] = "wipe"
+    objects: ClassVar[tuple[str, ...]] = ("eraser", "vase")
     default_seconds: ClassVar[float] = 14.0
 
     def __init__(self, *, variation: str = "none", seed: int = 0) -> None:
