@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Annotated
@@ -60,6 +61,9 @@ def register(app: typer.Typer) -> None:
         val_episodes: Annotated[int, typer.Option(help="episodes held out")] = 1,
         seed: Annotated[int, typer.Option(help="seed")] = 0,
         device: Annotated[str, typer.Option(help="torch device")] = "cpu",
+        resume_every_s: Annotated[float, typer.Option(
+            help="save the run's state this often; run the same command again to resume")
+        ] = 60.0,
         as_json: JsonOpt = False,
     ) -> None:
         """Train a Reactive Diffusion Policy (tokenizer, then latent diffusion) on a zarr export,
@@ -80,9 +84,11 @@ def register(app: typer.Typer) -> None:
                               tokenizer=tokenizer),
             tokenizer_epochs=tokenizer_epochs,
             diffusion_epochs=diffusion_epochs, batch_size=batch_size, val_episodes=val_episodes,
-            seed=seed, device=device,
+            seed=seed, device=device, resume_every_s=resume_every_s,
         )
         r = train_rdp(cfg)
+        if os.environ.get("RANK", "0") != "0":
+            return  # one of several torchrun processes: the first one reports
         val = ""
         if r.val_position_error_mm is not None:
             val = (f"; held out: tokenizer L1 {r.val_tokenizer_l1:.4f}, "

@@ -316,15 +316,23 @@ class LatentDiffusion(nn.Module):
 
     def loss(self, z0: Tensor, cond: Tensor) -> Tensor:
         """Epsilon-prediction MSE at diffusion steps drawn uniformly from ``0..train_steps-1``."""
+        return self.loss_per_sample(z0, cond).mean()
+
+    def loss_per_sample(self, z0: Tensor, cond: Tensor, noise: Tensor | None = None,
+                        k: Tensor | None = None) -> Tensor:
+        """:meth:`loss` per chunk ``(B,)``; ``noise`` ``(B, t, d)`` and the steps ``k``
+        ``(B,)`` are drawn here when None (a distributed run draws them for the whole batch)."""
         c = self.config
         if z0.ndim != 3 or z0.shape[1:] != (c.latent_steps, c.latent_dim):
             raise ValueError(
                 f"z0: expected shape (B, {c.latent_steps}, {c.latent_dim}), got {tuple(z0.shape)}"
             )
-        noise = torch.randn_like(z0)
-        k = torch.randint(0, c.train_steps, (z0.shape[0],), device=z0.device)
+        if noise is None:
+            noise = torch.randn_like(z0)
+        if k is None:
+            k = torch.randint(0, c.train_steps, (z0.shape[0],), device=z0.device)
         noisy = self.scheduler.add_noise(z0, noise, k)
-        return nn.functional.mse_loss(self.model(noisy, k, cond), noise)
+        return (self.model(noisy, k, cond) - noise).square().mean(dim=(1, 2))
 
     @torch.no_grad()
     def sample(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:

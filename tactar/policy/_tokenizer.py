@@ -138,13 +138,21 @@ class AsymmetricTokenizer(nn.Module):
         validation numbers are deterministic. Both terms are means per element, which keeps
         ``kl_weight`` independent of chunk and batch size.
         """
+        return {k: v.mean() for k, v in self.loss_per_sample(actions, feedback).items()}
+
+    def loss_per_sample(self, actions: Tensor, feedback: Tensor | None,
+                        eps: Tensor | None = None) -> dict[str, Tensor]:
+        """:meth:`loss` per chunk, ``(B,)`` each; ``eps`` is the latent sampling noise
+        ``(B, t, d)`` (drawn here when None), so a distributed run can draw it for the
+        whole batch and give each process its part."""
         mean, logvar = self.encode(actions)
         latent = mean
         if self.training:
-            latent = mean + torch.exp(0.5 * logvar) * torch.randn_like(mean)
+            noise = torch.randn_like(mean) if eps is None else eps
+            latent = mean + torch.exp(0.5 * logvar) * noise
         recon = self.decode(latent, feedback)
-        l1 = (recon - actions).abs().mean()
-        kl = 0.5 * (mean.square() + logvar.exp() - 1.0 - logvar).mean()
+        l1 = (recon - actions).abs().mean(dim=(1, 2))
+        kl = 0.5 * (mean.square() + logvar.exp() - 1.0 - logvar).mean(dim=(1, 2))
         return {"loss": l1 + self.config.kl_weight * kl, "l1": l1, "kl": kl}
 
     # ----------------------------------------------------------------- helpers

@@ -31,7 +31,9 @@ from tactar.policy._data import (
     load_replay,
     raw_windows,
 )
+from tactar.policy._dist import Dist, init_dist
 from tactar.policy._policy import ModelConfig, PolicyMeta, RDPModel, build_model, save_checkpoint
+from tactar.policy._tokenizer import AsymmetricTokenizer
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,8 @@ class TrainConfig:
         ema_decay: exponential average of the slow policy's weights used for inference.
         val_episodes: episodes held out for validation figures (0: none).
         seed: seeds the split, the initialisation and the batches.
+        resume_every_s: how often the run's state is saved to ``RUN/resume.pt`` (an
+            interrupted run started again with the same settings and folder goes on from it).
         device: torch device ("cpu", "cuda").
         progress: show progress bars.
     """
@@ -74,6 +78,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     progress: bool = True
+    resume_every_s: float = 60.0
 
     def __post_init__(self) -> None:
         for name in ("tokenizer_epochs", "diffusion_epochs"):
@@ -158,8 +163,19 @@ def _batches(n: int, batch: int, rng: np.random.Generator) -> list[np.ndarray]:
 
 
 def train_rdp(config: TrainConfig) -> TrainResult:
-    """Run both stages; see the module docstring."""
+    """Run both stages; see the module docstring. Under ``torchrun`` every process runs
+    this and the first writes the files (:mod:`tactar.policy._dist`). A run folder holding
+    ``resume.pt`` from an interrupted run of the same configuration resumes from it."""
+    dist = init_dist(config.device)
+    try:
+        return _train(config, dist)
+    finally:
+        dist.close()
+
+
+def _train(config: TrainConfig, dist: Dist) -> TrainResult:
     t0 = time.perf_counter()
+    device = dist.device
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     replay = load_replay(config.dataset, image_hw=config.model.image_hw)
@@ -174,6 +190,7 @@ def train_rdp(config: TrainConfig) -> TrainResult:
         )
     window = config.window.resolved(bool(features.cameras))
     windows = raw_windows(replay, features, window)
+    _check_finite(windows, config.dataset)
     n_val_eps = min(config.val_episodes, replay.episodes - 1)
     val_eps: NDArray[np.int64] | list[int] = (
         rng.choice(replay.episodes, size=n_val_eps, replace=False) if n_val_eps > 0 else []
@@ -190,42 +207,50 @@ def train_rdp(config: TrainConfig) -> TrainResult:
         training={"dataset": str(config.dataset), "episodes": replay.episodes,
                   "task": _main_task(replay.attrs), "policy": config.model.policy,
                   "tokenizer": config.model.tokenizer,
-                  "val_episodes": [int(e) for e in val_eps], "seed": config.seed},
+                  "val_episodes": [int(e) for e in val_eps], "seed": config.seed,
+                  "processes": dist.world},
     )
     train_n, val_n = _normalised(train_w, meta), _normalised(val_w, meta)
-    model = build_model(meta).to(config.device)
+    model = build_model(meta).to(device)
     out = Path(config.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if dist.main:
+        out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "policy.pt"
-    curves: dict[str, list[float]] = {"tokenizer_l1": [], "diffusion_loss": []}
+    run = _Run(config, dist, rng, out / "resume.pt", every_s=config.resume_every_s)
+    run.maybe_resume(model, meta)
 
-    tok_steps = 0
-    if model.tokenizer is not None:
-        tok_steps = _train_tokenizer(model, train_n, config, rng, curves)
+    if model.tokenizer is not None and run.stage == "tokenizer":
+        _train_tokenizer(model, train_n, meta, run)
     model.eval()
-    latents = _encode_all(model, train_n, config)
-    meta.latent_mean = latents.mean(axis=(0, 1)).astype(np.float32)
-    meta.latent_std = np.maximum(latents.std(axis=(0, 1)), 1e-3).astype(np.float32)
-    save_checkpoint(ckpt, model, meta)
+    if run.stage == "tokenizer":
+        latents = _encode_all(model, train_n, device)
+        meta.latent_mean = latents.mean(axis=(0, 1)).astype(np.float32)
+        meta.latent_std = np.maximum(latents.std(axis=(0, 1)), 1e-3).astype(np.float32)
+        run.stage, run.epoch = "diffusion", 0
+        if dist.main:
+            save_checkpoint(ckpt, model, meta)
+    latents = _encode_all(model, train_n, device)
 
-    ema = _train_diffusion(model, train_n, latents, meta, config, rng, curves)
+    ema = _train_diffusion(model, train_n, latents, meta, run)
     model.diffusion.load_state_dict(ema["diffusion"])
     model.cameras.load_state_dict(ema["cameras"])
     model.eval()
-    save_checkpoint(ckpt, model, meta)
-
     result = TrainResult(
         checkpoint=ckpt, episodes=replay.episodes, windows=len(train_n), val_windows=len(val_n),
-        seconds=round(time.perf_counter() - t0, 2), tokenizer_steps=tok_steps,
-        diffusion_steps=ema["steps"],
-        tokenizer_l1=_mean_tail(curves["tokenizer_l1"]),
-        diffusion_loss=_mean_tail(curves["diffusion_loss"]), curves=curves,
+        seconds=round(time.perf_counter() - t0 + run.resumed_seconds, 2),
+        tokenizer_steps=run.steps["tokenizer"], diffusion_steps=run.steps["diffusion"],
+        tokenizer_l1=_mean_tail(run.curves["tokenizer_l1"]),
+        diffusion_loss=_mean_tail(run.curves["diffusion_loss"]), curves=run.curves,
     )
-    if len(val_n):
-        result.val_tokenizer_l1, result.val_position_error_mm = _validate(model, meta, val_n,
-                                                                          config)
-    (out / "training.json").write_text(json.dumps(result.to_dict(), indent=1))
-    _plot(curves, out / "training.png")
+    if dist.main:
+        save_checkpoint(ckpt, model, meta)
+        if len(val_n):
+            result.val_tokenizer_l1, result.val_position_error_mm = _validate(
+                model, meta, val_n, config, device)
+        (out / "training.json").write_text(json.dumps(result.to_dict(), indent=1))
+        _plot(run.curves, out / "training.png")
+        run.finished()
+    dist.barrier()
     return result
 
 
@@ -244,86 +269,226 @@ def _progress(total: int, desc: str, enabled: bool) -> Any:
     return tqdm(total=total, desc=desc, unit="step", disable=not enabled, dynamic_ncols=True)
 
 
-def _train_tokenizer(model: RDPModel, w: Windows, cfg: TrainConfig, rng: np.random.Generator,
-                     curves: dict[str, list[float]]) -> int:
+def _check_finite(w: Windows, dataset: Path) -> None:
+    for name, values in (("observations", w.proprio), ("actions", w.actions),
+                         ("feedback", w.feedback)):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            episodes = sorted({int(e) for e in w.episode[np.nonzero(bad.any(axis=tuple(
+                range(1, bad.ndim))))[0]]})
+            raise InputError(f"{dataset}: non-finite {name} in episode(s) {episodes[:10]}; "
+                             "re-export without them (tactar export --episodes ...)")
+
+
+class _Run:
+    """Where a training run is (stage, epoch, optimisers, EMA, curves, random state), and
+    its resume file: written every ``every_s`` seconds by the main process, read back by
+    every process when the same configuration is started again in the same folder."""
+
+    def __init__(self, cfg: TrainConfig, dist: Dist, rng: np.random.Generator, path: Path,
+                 every_s: float = 60.0) -> None:
+        self.cfg, self.dist, self.rng, self.path, self.every_s = cfg, dist, rng, path, every_s
+        self.noise = torch.Generator().manual_seed(cfg.seed + 1)
+        """Draws each batch's diffusion and latent noise (the same in every process)."""
+        self.stage = "tokenizer"
+        self.epoch = 0
+        self.steps = {"tokenizer": 0, "diffusion": 0}
+        self.curves: dict[str, list[float]] = {"tokenizer_l1": [], "diffusion_loss": []}
+        self.optimizer: dict[str, Any] | None = None
+        self.ema: dict[str, Any] | None = None
+        self.resumed_seconds = 0.0
+        self._t0 = time.perf_counter()
+        self._saved = time.perf_counter()
+
+    def fingerprint(self) -> str:
+        d = asdict(self.cfg)
+        for k in ("out_dir", "device", "progress", "resume_every_s"):
+            d.pop(k, None)
+        return json.dumps(d, sort_keys=True, default=str)
+
+    def maybe_resume(self, model: RDPModel, meta: PolicyMeta) -> None:
+        if not self.path.is_file():
+            return
+        blob = torch.load(self.path, map_location=self.dist.device, weights_only=True)
+        if blob.get("fingerprint") != self.fingerprint():
+            raise InputError(
+                f"{self.path} is from a run with other settings; start in another --out "
+                "folder or delete it to start over")
+        model.load_state_dict(blob["model"])
+        resumed = PolicyMeta.from_json(blob["meta"])
+        meta.latent_mean, meta.latent_std = resumed.latent_mean, resumed.latent_std
+        self.stage, self.epoch = blob["stage"], int(blob["epoch"])
+        self.steps = json.loads(blob["steps"])
+        self.curves = json.loads(blob["curves"])
+        self.optimizer, self.ema = blob["optimizer"], blob.get("ema")
+        self.rng.bit_generator.state = json.loads(blob["rng"])
+        self.noise.set_state(blob["noise"])
+        self.resumed_seconds = float(blob["seconds"])
+        if self.dist.main:
+            print(f"resuming {self.path.parent}: {self.stage} stage at epoch {self.epoch}",
+                  flush=True)
+
+    def save(self, model: RDPModel, meta: PolicyMeta, optimizer: torch.optim.Optimizer,
+             ema: dict[str, Any] | None, *, force: bool = False) -> None:
+        now = time.perf_counter()
+        if not self.dist.main or (not force and now - self._saved < self.every_s):
+            return
+        self._saved = now
+        blob = {
+            "fingerprint": self.fingerprint(), "stage": self.stage, "epoch": self.epoch,
+            "steps": json.dumps(self.steps), "curves": json.dumps(self.curves),
+            "model": model.state_dict(), "meta": meta.to_json(),
+            "optimizer": optimizer.state_dict(), "ema": ema,
+            "rng": json.dumps(self.rng.bit_generator.state), "noise": self.noise.get_state(),
+            "seconds": self.resumed_seconds + now - self._t0,
+        }
+        tmp = self.path.with_name(self.path.name + ".partial")
+        torch.save(blob, tmp)
+        tmp.replace(self.path)
+
+    def finished(self) -> None:
+        self.path.unlink(missing_ok=True)
+
+    def batches(self, n: int) -> list[np.ndarray]:
+        return _batches(n, self.cfg.batch_size, self.rng)
+
+    def randn(self, *shape: int) -> Tensor:
+        return torch.randn(shape, generator=self.noise).to(self.dist.device)
+
+    def randint(self, high: int, size: int) -> Tensor:
+        return torch.randint(0, high, (size,), generator=self.noise).to(self.dist.device)
+
+
+def _train_tokenizer(model: RDPModel, w: Windows, meta: PolicyMeta, run: _Run) -> None:
+    cfg, dist = run.cfg, run.dist
     tok = model.tokenizer
     assert tok is not None
     feedback = cfg.model.uses_feedback
+    train = dist.wrap(_TokenizerLoss(tok))
     opt = torch.optim.AdamW(tok.parameters(), lr=cfg.tokenizer_lr,
                             weight_decay=cfg.tokenizer_weight_decay)
+    if run.optimizer is not None:
+        opt.load_state_dict(run.optimizer)
+        run.optimizer = None
     per_epoch = math.ceil(len(w) / cfg.batch_size)
     total = per_epoch * cfg.tokenizer_epochs
     set_lr = _schedule(opt, total, warmup=min(100, total // 10 + 1))
-    step = 0
+    c = tok.config
     tok.train()
-    with _progress(total, "stage 1/2 tokenizer", cfg.progress) as bar:
-        for _ in range(cfg.tokenizer_epochs):
+    with _progress(total, "stage 1/2 tokenizer", cfg.progress and dist.main) as bar:
+        bar.update(run.steps["tokenizer"])
+        while run.epoch < cfg.tokenizer_epochs:
             epoch_l1 = []
-            for idx in _batches(len(w), cfg.batch_size, rng):
-                b = _tensors(w, idx, cfg.device)
-                set_lr(step)
-                losses = tok.loss(b["actions"], b["feedback"] if feedback else None)
+            for idx in run.batches(len(w)):
+                eps = run.randn(len(idx), c.latent_steps, c.latent_dim)
+                part = dist.part(len(idx))
+                b = _tensors(w, idx[part], dist.device)
+                set_lr(run.steps["tokenizer"])
+                losses = train(b["actions"], b["feedback"] if feedback else None, eps[part])
+                share = losses["loss"].sum() * (dist.world / len(idx))
                 opt.zero_grad(set_to_none=True)
-                losses["loss"].backward()
+                share.backward()
                 nn.utils.clip_grad_norm_(tok.parameters(), 1.0)
                 opt.step()
-                step += 1
-                epoch_l1.append(losses["l1"].item())
+                run.steps["tokenizer"] += 1
+                epoch_l1.append(float(dist.sum(losses["l1"].sum())) / len(idx))
                 bar.update(1)
-            curves["tokenizer_l1"].append(float(np.mean(epoch_l1)))
-            bar.set_postfix(l1=f"{curves['tokenizer_l1'][-1]:.4f}")
-    return step
+            run.curves["tokenizer_l1"].append(float(np.mean(epoch_l1)))
+            bar.set_postfix(l1=f"{run.curves['tokenizer_l1'][-1]:.4f}")
+            run.epoch += 1
+            run.save(model, meta, opt, None)
+
+
+class _TokenizerLoss(nn.Module):
+    """The tokenizer's per-chunk losses as a module (what DDP wraps in stage 1)."""
+
+    def __init__(self, tokenizer: AsymmetricTokenizer) -> None:
+        super().__init__()
+        self.tokenizer = tokenizer
+
+    def forward(self, actions: Tensor, feedback: Tensor | None, eps: Tensor) -> Any:
+        return self.tokenizer.loss_per_sample(actions, feedback, eps=eps)
+
+
+class _SlowPolicyLoss(nn.Module):
+    """The slow policy's per-chunk loss, observation encoder included (DDP in stage 2)."""
+
+    def __init__(self, model: RDPModel) -> None:
+        super().__init__()
+        self.diffusion = model.diffusion
+        self.cameras = model.cameras
+        self._condition = model.condition
+
+    def forward(self, proprio: Tensor, images: dict[str, Tensor], z0: Tensor, noise: Tensor,
+                k: Tensor) -> Tensor:
+        cond = self._condition(proprio, images)
+        return self.diffusion.loss_per_sample(z0, cond, noise=noise, k=k)
 
 
 @torch.no_grad()
-def _encode_all(model: RDPModel, w: Windows, cfg: TrainConfig) -> np.ndarray:
+def _encode_all(model: RDPModel, w: Windows, device: str) -> np.ndarray:
     """What the slow policy learns to sample: each chunk's latent (RDP) or the chunk's
     normalised actions themselves (Diffusion Policy)."""
     if model.tokenizer is None:
         return np.asarray(w.actions, dtype=np.float32)
     out = []
     for i in range(0, len(w), 512):
-        a = torch.from_numpy(w.actions[i: i + 512]).to(cfg.device)
+        a = torch.from_numpy(w.actions[i: i + 512]).to(device)
         out.append(model.tokenizer.encode(a)[0].cpu().numpy())
     return np.concatenate(out).astype(np.float32)
 
 
 def _train_diffusion(model: RDPModel, w: Windows, latents: np.ndarray, meta: PolicyMeta,
-                     cfg: TrainConfig, rng: np.random.Generator,
-                     curves: dict[str, list[float]]) -> dict[str, Any]:
+                     run: _Run) -> dict[str, Any]:
+    cfg, dist = run.cfg, run.dist
     z_all = (latents - meta.latent_mean) / meta.latent_std
     params = [*model.diffusion.parameters(), *model.cameras.parameters()]
+    train = dist.wrap(_SlowPolicyLoss(model))
     opt = torch.optim.AdamW(params, lr=cfg.diffusion_lr, weight_decay=cfg.diffusion_weight_decay)
+    ema: dict[str, Any] = {"diffusion": copy.deepcopy(model.diffusion.state_dict()),
+                           "cameras": copy.deepcopy(model.cameras.state_dict())}
+    if run.optimizer is not None:
+        opt.load_state_dict(run.optimizer)
+        run.optimizer = None
+    if run.ema is not None:
+        ema = run.ema
+        run.ema = None
     per_epoch = math.ceil(len(w) / cfg.batch_size)
     total = per_epoch * cfg.diffusion_epochs
     set_lr = _schedule(opt, total, warmup=min(500, total // 10 + 1))
-    ema_diff = copy.deepcopy(model.diffusion.state_dict())
-    ema_cam = copy.deepcopy(model.cameras.state_dict())
-    step = 0
+    shape = z_all.shape[1:]
+    train_steps = model.diffusion.config.train_steps
     model.diffusion.train()
     model.cameras.train()
-    with _progress(total, "stage 2/2 slow policy", cfg.progress) as bar:
-        for _ in range(cfg.diffusion_epochs):
+    with _progress(total, "stage 2/2 slow policy", cfg.progress and dist.main) as bar:
+        bar.update(run.steps["diffusion"])
+        while run.epoch < cfg.diffusion_epochs:
             epoch = []
-            for idx in _batches(len(w), cfg.batch_size, rng):
-                b = _tensors(w, idx, cfg.device)
-                z0 = torch.from_numpy(z_all[idx]).to(cfg.device)
-                set_lr(step)
-                cond = model.condition(b["proprio"], b["images"])
-                loss = model.diffusion.loss(z0, cond)
+            for idx in run.batches(len(w)):
+                noise = run.randn(len(idx), *shape)
+                k = run.randint(train_steps, len(idx))
+                part = dist.part(len(idx))
+                b = _tensors(w, idx[part], dist.device)
+                z0 = torch.from_numpy(z_all[idx[part]]).to(dist.device)
+                set_lr(run.steps["diffusion"])
+                losses = train(b["proprio"], b["images"], z0, noise[part], k[part])
+                share = losses.sum() * (dist.world / len(idx))
                 opt.zero_grad(set_to_none=True)
-                loss.backward()
+                share.backward()
                 nn.utils.clip_grad_norm_(params, 1.0)
                 opt.step()
-                step += 1
+                run.steps["diffusion"] += 1
+                step = run.steps["diffusion"]
                 decay = min(cfg.ema_decay, (1 + step) / (10 + step))
-                _ema_update(ema_diff, model.diffusion.state_dict(), decay)
-                _ema_update(ema_cam, model.cameras.state_dict(), decay)
-                epoch.append(loss.item())
+                _ema_update(ema["diffusion"], model.diffusion.state_dict(), decay)
+                _ema_update(ema["cameras"], model.cameras.state_dict(), decay)
+                epoch.append(float(dist.sum(losses.sum())) / len(idx))
                 bar.update(1)
-            curves["diffusion_loss"].append(float(np.mean(epoch)))
-            bar.set_postfix(loss=f"{curves['diffusion_loss'][-1]:.4f}")
-    return {"diffusion": ema_diff, "cameras": ema_cam, "steps": step}
+            run.curves["diffusion_loss"].append(float(np.mean(epoch)))
+            bar.set_postfix(loss=f"{run.curves['diffusion_loss'][-1]:.4f}")
+            run.epoch += 1
+            run.save(model, meta, opt, ema)
+    return {**ema, "steps": run.steps["diffusion"]}
 
 
 @torch.no_grad()
@@ -336,19 +501,19 @@ def _ema_update(avg: dict[str, Tensor], new: dict[str, Tensor], decay: float) ->
 
 
 @torch.no_grad()
-def _validate(model: RDPModel, meta: PolicyMeta, w: Windows, cfg: TrainConfig,
+def _validate(model: RDPModel, meta: PolicyMeta, w: Windows, cfg: TrainConfig, device: str,
               max_windows: int = 256) -> tuple[float, float]:
     """Tokenizer L1 (normalised) and the whole policy's TCP position error (mm) on held-out
     windows: slow sample from the observations, fast decode with the true feedback."""
     idx = np.linspace(0, len(w) - 1, min(len(w), max_windows)).astype(int)
-    b = _tensors(w, idx, cfg.device)
+    b = _tensors(w, idx, device)
     tok = model.tokenizer
     feedback = b["feedback"] if cfg.model.uses_feedback else None
     l1 = 0.0
     if tok is not None:
         recon = tok.decode(tok.encode(b["actions"])[0], feedback)
         l1 = float((recon - b["actions"]).abs().mean())
-    gen = torch.Generator(device=cfg.device).manual_seed(cfg.seed)
+    gen = torch.Generator(device=device).manual_seed(cfg.seed)
     z = model.diffusion.sample(model.condition(b["proprio"], b["images"]), generator=gen)
     z = z * torch.from_numpy(meta.latent_std).to(z) + torch.from_numpy(meta.latent_mean).to(z)
     chunk = z if tok is None else tok.decode(z, feedback)

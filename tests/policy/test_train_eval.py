@@ -310,3 +310,31 @@ def test_the_policy_observes_the_task_objects(wipe_zarr: Path, tmp_path: Path) -
         blind = PolicyRunner(policy, ep.robot, _NoReadings())
         with pytest.raises(InputError, match="tracker does not see it"):
             blind.observation()
+
+
+def test_bad_training_input_is_one_line_before_any_training(wipe_zarr: Path,
+                                                            tmp_path: Path) -> None:
+    import shutil
+
+    import zarr
+
+    broken = tmp_path / "nan.zarr"
+    shutil.copytree(wipe_zarr, broken)
+    pose = zarr.open_group(str(broken), mode="r+")["data/main_robot_tcp_pose"]
+    values = pose[:]
+    values[30, 0] = np.nan
+    pose[:] = values
+    for args, expected in (
+        (["train", str(broken), "--out", str(tmp_path / "a")], "non-finite observations"),
+        (["train", str(wipe_zarr), "--out", str(tmp_path / "b"), "--policy", "ppo"],
+         "unknown policy 'ppo'"),
+        (["train", str(wipe_zarr), "--out", str(tmp_path / "c"), "--tokenizer", "big"],
+         "unknown tokenizer"),
+        (["train", str(wipe_zarr), "--out", str(tmp_path / "d"), "--trajectory", "curvy"],
+         "unknown trajectory"),
+    ):
+        p = subprocess.run([*tactar_command(), *args], capture_output=True, text=True,
+                           timeout=120)
+        assert p.returncode == 2, p.stderr
+        assert expected in p.stderr and "Traceback" not in p.stderr
+        assert not (Path(args[args.index("--out") + 1]) / "policy.pt").exists()
