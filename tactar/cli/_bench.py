@@ -68,6 +68,41 @@ def register(app: typer.Typer) -> None:
                         config=config)
         print_result(run(load), as_json=as_json)
 
+    @bench.command("learning")
+    def learning(
+        tasks: Annotated[str, typer.Option(help="comma-separated sim tasks")] = "peel,wipe",
+        out: Annotated[str, typer.Option(help="results folder (reused when re-run)")] = "results",
+        demos: Annotated[int, typer.Option(help="scripted demonstrations per task")] = 20,
+        seeds: Annotated[int, typer.Option(help="evaluation seeds per table cell")] = 10,
+        variants: Annotated[str, typer.Option(
+            help="rdp,dp,rdp-symmetric,rdp-force,rdp-absolute")] = "rdp,dp,rdp-symmetric,"
+        "rdp-force,rdp-absolute",
+        variations: Annotated[str, typer.Option(
+            help="none,before-contact,after-contact")] = "none,before-contact,after-contact",
+        tokenizer_epochs: Annotated[int, typer.Option(help="stage 1 epochs")] = 100,
+        diffusion_epochs: Annotated[int, typer.Option(help="stage 2 epochs")] = 200,
+        unet_dims: Annotated[str, typer.Option(help="U-Net widths")] = "64,128",
+        cameras: Annotated[bool, typer.Option("--cameras/--no-cameras")] = False,
+        device: Annotated[str, typer.Option(help="torch device")] = "cpu",
+        as_json: JsonOpt = False,
+    ) -> None:
+        """The paper's comparison in the simulator: RDP vs DP and the ablations, per task
+        and variation (tables as markdown + JSON + a plot)."""
+        from pathlib import Path
+
+        from tactar.bench import print_result
+        from tactar.bench.learning import LearningLoad, run
+
+        def split(text: str) -> tuple[str, ...]:
+            return tuple(x.strip() for x in text.split(",") if x.strip())
+
+        load = LearningLoad(
+            tasks=split(tasks), out=Path(out), demos=demos, seeds=seeds,
+            variants=split(variants), variations=split(variations),
+            tokenizer_epochs=tokenizer_epochs, diffusion_epochs=diffusion_epochs,
+            unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras, device=device)
+        print_result(run(load), as_json=as_json)
+
     @bench.command("web")
     def web(
         duration_s: Annotated[float, typer.Option(help="measured seconds per run")] = 5.0,

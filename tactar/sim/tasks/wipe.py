@@ -46,6 +46,7 @@ FORCE_BAND_N = (2.0, 20.0)
 TARGET_FORCE_N = 6.0
 GRASP_FORCE_N = 25.0
 FORCE_GAIN_M_PER_NS = 0.002  # standoff rate per N of force error
+PASSES = 1
 
 
 def mark_positions() -> np.ndarray:
@@ -58,7 +59,7 @@ def mark_positions() -> np.ndarray:
 class WipeTask(SimTask):
     name: ClassVar[str] = "wipe"
     objects: ClassVar[tuple[str, ...]] = ("eraser", "vase")
-    default_seconds: ClassVar[float] = 14.0
+    default_seconds: ClassVar[float] = 9.0
 
     def __init__(self, *, variation: str = "none", seed: int = 0) -> None:
         super().__init__(variation=variation, seed=seed)
@@ -191,7 +192,9 @@ class WipeTask(SimTask):
         yield from self._wipe(cmd, robot, phi0)
 
     def _wipe(self, cmd: Commander, robot: SimRobot, phi0: float) -> Iterator[None]:
-        """Sweep the arc back and forth, regulating the normal force from the TCP wrench."""
+        """Sweep the arc once from ``phi0`` to ``-phi0``, regulating the normal force from the
+        TCP wrench. One pass erases the stroke; its phase is then where the eraser is on the
+        arc (a back-and-forth wipe's pass count would be invisible to a policy)."""
         standoff = 0.04
         phi = phi0
         direction = -1.0
@@ -199,7 +202,7 @@ class WipeTask(SimTask):
         omega = 0.05 / VASE_RADIUS_M  # 5 cm/s along the surface
         force_f = 0.0
         in_contact = False
-        while passes < 3:
+        while passes < PASSES:
             force = -robot.get_state("main").wrench_tcp[2]  # pressing the eraser face
             force_f += 0.5 * (force - force_f)
             if not in_contact:

@@ -1,0 +1,233 @@
+"""``tactar bench learning``: the paper's comparison in the simulator (its Tables I-IV).
+
+Per task: scripted demonstrations (``tactar record --sim``), one zarr export, then one
+training run per policy variant and an evaluation of each on unseen seeds under every
+variation (none, before-contact, after-contact). The variants are the paper's:
+
+* ``rdp``: Reactive Diffusion Policy (asymmetric tokenizer, tactile feedback, relative
+  trajectory);
+* ``dp``: Diffusion Policy, the baseline (the same observations, the action chunk sampled
+  directly and executed open loop);
+* ``rdp-symmetric``: RDP with a plain VAE tokenizer (no feedback in the decoder);
+* ``rdp-force``: RDP with the TCP wrench as the fast feedback instead of touch;
+* ``rdp-absolute``: RDP with world-frame (absolute) actions.
+
+Everything is written under ``out/<task>/`` and reused when it is already there (a stopped
+run goes on where it stopped; a training resumes from its ``resume.pt``). The tables go to
+``out/results.md`` and ``out/results.json`` and a bar chart to ``out/results.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tactar.bench._result import BenchResult
+from tactar.bench._util import Figure, machine_reference_us
+
+VARIANTS: dict[str, dict[str, Any]] = {
+    "rdp": {},
+    "dp": {"policy": "dp"},
+    "rdp-symmetric": {"tokenizer": "symmetric"},
+    "rdp-force": {"feedback": "force"},
+    "rdp-absolute": {"relative": False},
+}
+VARIATION_NAMES = ("none", "before-contact", "after-contact")
+SCORE_TARGETS = {"peel": 0.8, "wipe": 0.8, "lift": 0.6}
+"""Mean score RDP must reach without perturbation (issue 11)."""
+MARGIN_AFTER_CONTACT = 0.3
+"""RDP must beat DP by this much after contact (the paper: 0.79-0.88 vs 0.19 on peel)."""
+
+
+@dataclass(frozen=True)
+class LearningLoad:
+    """What the benchmark runs.
+
+    Attributes:
+        tasks: sim tasks.
+        out: results folder (reused: finished parts are not redone).
+        demos: scripted demonstrations per task (seeds 0 .. demos - 1).
+        seeds: evaluation episodes per variant and variation (seeds 1000 ...).
+        variants: keys of :data:`VARIANTS`.
+        variations: the test-time perturbations.
+        tokenizer_epochs / diffusion_epochs / batch_size / unet_dims: training.
+        cameras: record and use the wrist camera.
+        device: torch device.
+    """
+
+    tasks: tuple[str, ...] = ("peel", "wipe")
+    out: Path = Path("results")
+    demos: int = 20
+    seeds: int = 10
+    variants: tuple[str, ...] = tuple(VARIANTS)
+    variations: tuple[str, ...] = VARIATION_NAMES
+    tokenizer_epochs: int = 100
+    diffusion_epochs: int = 200
+    batch_size: int = 64
+    unet_dims: tuple[int, ...] = (64, 128)
+    horizon: int = 32
+    cameras: bool = False
+    device: str = "cpu"
+    progress: bool = True
+
+
+@dataclass
+class _Cell:
+    mean: float
+    std: float
+    scores: list[float] = field(default_factory=list)
+
+
+def _demos(task: str, load: LearningLoad, folder: Path) -> Path:
+    from tactar.record import SimRecordConfig, record_sim_episodes
+
+    rec = folder / "demos"
+    done = sorted(rec.glob("*.mcap")) if rec.is_dir() else []
+    if len(done) < load.demos:
+        record_sim_episodes(SimRecordConfig(
+            task=task, episodes=load.demos - len(done), seed=len(done), out_dir=rec,
+            cameras=load.cameras, tactile_images=False))
+    return rec
+
+
+def _dataset(rec: Path, folder: Path) -> Path:
+    from tactar.export import ExportConfig, export_zarr
+
+    data = folder / "data.zarr"
+    if not (data / ".zgroup").is_file():
+        export_zarr(rec, data, ExportConfig(progress=False, overwrite=True))
+    return data
+
+
+def _train(variant: str, data: Path, run: Path, load: LearningLoad) -> dict[str, Any]:
+    from tactar.policy import ModelConfig, TrainConfig, WindowSpec, train_rdp
+
+    done = run / "training.json"
+    if done.is_file() and (run / "policy.pt").is_file():
+        return json.loads(done.read_text())
+    v = VARIANTS[variant]
+    cfg = TrainConfig(
+        dataset=data, out_dir=run, feedback=v.get("feedback", "auto"), cameras=load.cameras,
+        window=WindowSpec(horizon=load.horizon, relative=v.get("relative", True)),
+        model=ModelConfig(down_dims=load.unet_dims, policy=v.get("policy", "rdp"),
+                          tokenizer=v.get("tokenizer", "asymmetric")),
+        tokenizer_epochs=load.tokenizer_epochs, diffusion_epochs=load.diffusion_epochs,
+        batch_size=load.batch_size, device=load.device, progress=load.progress,
+    )
+    return train_rdp(cfg).to_dict()
+
+
+def _evaluate(task: str, run: Path, variation: str, load: LearningLoad) -> _Cell:
+    from tactar.policy import EvalConfig, evaluate_in_sim
+
+    path = run / f"eval-{variation}.json"
+    if path.is_file():
+        d = json.loads(path.read_text())
+    else:
+        d = evaluate_in_sim(EvalConfig(checkpoint=run, task=task, episodes=load.seeds,
+                                       seed=1000, variation=variation, device=load.device,
+                                       progress=load.progress)).to_dict()
+        path.write_text(json.dumps(d, indent=1))
+    return _Cell(float(d["mean_score"]), float(d.get("std_score", np.std(d["scores"]))),
+                 [float(s) for s in d["scores"]])
+
+
+def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, Any],
+              load: LearningLoad) -> str:
+    lines = [f"Mean +- std of the task score over {load.seeds} unseen seeds (1000 and up); "
+             f"{load.demos} scripted demonstrations per task, "
+             f"{load.tokenizer_epochs} + {load.diffusion_epochs} epochs, "
+             f"U-Net {','.join(map(str, load.unet_dims))}, "
+             f"{'with' if load.cameras else 'without'} the wrist camera.", ""]
+    for task, rows in table.items():
+        lines += [f"### {task}", "",
+                  "| policy | " + " | ".join(load.variations) + " | training |",
+                  "|---|" + "---|" * (len(load.variations) + 1)]
+        for variant, cells in rows.items():
+            t = trained[task][variant]
+            lines.append(f"| {variant} | " + " | ".join(
+                f"{cells[v].mean:.2f} +- {cells[v].std:.2f}" for v in load.variations)
+                + f" | {t['seconds'] / 60:.1f} min, {t.get('val_position_error_mm') or 0:.1f} mm |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _plot(table: dict[str, dict[str, dict[str, _Cell]]], load: LearningLoad,
+          path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(table), figsize=(5 * len(table), 3.4), squeeze=False)
+    for ax, (task, rows) in zip(axes[0], table.items(), strict=True):
+        width = 0.8 / max(1, len(rows))
+        x = np.arange(len(load.variations))
+        for i, (variant, cells) in enumerate(rows.items()):
+            ax.bar(x + i * width, [cells[v].mean for v in load.variations], width,
+                   yerr=[cells[v].std for v in load.variations], label=variant, capsize=2)
+        ax.set_xticks(x + width * (len(rows) - 1) / 2, load.variations)
+        ax.set_ylim(0, 1.05)
+        ax.set_title(task)
+        ax.set_ylabel("task score")
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][-1].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(load: LearningLoad | None = None) -> BenchResult:
+    """Record, export, train and evaluate (what exists under ``out`` is reused)."""
+    load = load or LearningLoad()
+    unknown = [v for v in load.variants if v not in VARIANTS]
+    if unknown:
+        from tactar.errors import ConfigError
+
+        raise ConfigError(f"unknown variant(s) {unknown}; use {', '.join(VARIANTS)}")
+    reference_us = machine_reference_us()
+    t0 = time.perf_counter()
+    out = Path(load.out)
+    table: dict[str, dict[str, dict[str, _Cell]]] = {}
+    trained: dict[str, dict[str, Any]] = {}
+    for task in load.tasks:
+        folder = out / task
+        data = _dataset(_demos(task, load, folder), folder)
+        table[task], trained[task] = {}, {}
+        for variant in load.variants:
+            run_dir = folder / variant
+            trained[task][variant] = _train(variant, data, run_dir, load)
+            table[task][variant] = {v: _evaluate(task, run_dir, v, load)
+                                    for v in load.variations}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.md").write_text(_markdown(table, trained, load))
+    data_out = {"load": {k: (str(v) if isinstance(v, Path) else v)
+                         for k, v in asdict(load).items()},
+                "tables": {t: {p: {v: asdict(c) for v, c in cells.items()}
+                               for p, cells in rows.items()} for t, rows in table.items()},
+                "training": trained, "seconds": round(time.perf_counter() - t0, 1)}
+    (out / "results.json").write_text(json.dumps(data_out, indent=1, default=str))
+    _plot(table, load, out / "results.png")
+    figures: list[Figure] = []
+    for task, rows in table.items():
+        if "rdp" in rows and "none" in load.variations:
+            target = SCORE_TARGETS.get(task, 0.8)
+            figures.append(Figure(f"{task}: RDP mean score, no perturbation",
+                                  rows["rdp"]["none"].mean, target, "", higher=True))
+        if {"rdp", "dp"} <= set(rows) and "after-contact" in load.variations:
+            gap = rows["rdp"]["after-contact"].mean - rows["dp"]["after-contact"].mean
+            figures.append(Figure(f"{task}: RDP - DP after contact", gap,
+                                  MARGIN_AFTER_CONTACT, "", higher=True))
+    notes = [f"tables: {out / 'results.md'}, {out / 'results.json'}, plot {out / 'results.png'}",
+             *_markdown(table, trained, load).splitlines()]
+    return BenchResult(
+        title=(f"learning benchmark: {', '.join(load.tasks)}; variants "
+               f"{', '.join(load.variants)}; {load.demos} demos, {load.seeds} seeds per cell; "
+               f"{os.cpu_count()} cores, {load.device}"),
+        figures=figures, notes=notes, data=data_out, reference_us=reference_us)

@@ -1,0 +1,39 @@
+"""``tactar bench learning`` end to end at toy size: demonstrations, one export, a training
+per variant, evaluations per variation, and the tables (markdown, JSON, plot); a second run
+reuses everything it finds."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import tactar_command
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+
+
+def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path) -> None:
+    out = tmp_path / "results"
+    args = [*tactar_command(), "bench", "learning", "--tasks", "peel", "--out", str(out),
+            "--demos", "2", "--seeds", "1", "--variants", "rdp,dp",
+            "--variations", "none,after-contact", "--tokenizer-epochs", "1",
+            "--diffusion-epochs", "1", "--unet-dims", "16,32", "--json"]
+    p = subprocess.run(args, capture_output=True, text=True, timeout=500)
+    assert p.returncode == 0, p.stdout + p.stderr
+    result = json.loads(p.stdout.strip().splitlines()[-1])
+    cells = result["tables"]["peel"]
+    assert set(cells) == {"rdp", "dp"} and set(cells["rdp"]) == {"none", "after-contact"}
+    assert all(0.0 <= c["mean"] <= 1.0 and len(c["scores"]) == 1
+               for row in cells.values() for c in row.values())
+    names = [f["name"] for f in result["figures"]]
+    assert "peel: RDP - DP after contact" in names
+    table = (out / "results.md").read_text()
+    assert "| rdp |" in table and "| dp |" in table and "after-contact" in table
+    assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
+    stamp = (out / "peel" / "rdp" / "policy.pt").stat().st_mtime_ns
+    again = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert (out / "peel" / "rdp" / "policy.pt").stat().st_mtime_ns == stamp  # reused
