@@ -144,9 +144,17 @@ class Normalizer:
     offset: Array
 
     @classmethod
-    def fit(cls, x: NDArray[Any], *, eps: float = 1e-4) -> Normalizer:
+    def fit(cls, x: NDArray[Any], *, eps: float = 1e-4,
+            include: tuple[NDArray[Any], NDArray[Any]] | None = None) -> Normalizer:
+        """``include``: (lo, hi) per dimension that the range must cover besides the data
+        (NaN: no bound), so that a dimension the data barely moves (a gripper closed through
+        every demonstration) keeps a physical scale: the network's small errors stay small
+        in metres instead of being read back at scale 1."""
         flat = np.asarray(x, dtype=np.float64).reshape(-1, x.shape[-1])
         lo, hi = flat.min(axis=0), flat.max(axis=0)
+        if include is not None:
+            lo = np.fmin(lo, np.asarray(include[0], np.float64))
+            hi = np.fmax(hi, np.asarray(include[1], np.float64))
         span = hi - lo
         # a constant dimension is centred, not blown up
         scale = np.where(span > eps, 2.0 / np.maximum(span, eps), 1.0)
@@ -281,6 +289,10 @@ class WindowSpec:
         relative_obs: observed TCP poses relative to the last one too (the paper's "relative
             proprioception"); it hides where the arm is, so it suits policies that see the
             scene in camera images. None: relative when the policy has cameras, else absolute.
+        objects_in_tcp: observed object poses are in each arm's TCP frame (where the object is
+            from the gripper, as a wrist camera sees it), else in the world frame. In the TCP
+            frame the offset the arm must close is the observation itself; in the world frame
+            the network has to learn to subtract two inputs of 0.3 m range to the millimetre.
     """
 
     obs_steps: int = 2
@@ -288,6 +300,7 @@ class WindowSpec:
     horizon: int = 32
     relative: bool = True
     relative_obs: bool | None = None
+    objects_in_tcp: bool = True
 
     def resolved(self, has_cameras: bool) -> WindowSpec:
         if self.relative_obs is not None:
@@ -310,7 +323,8 @@ def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> 
         ep = {k: v[sl] for k, v in replay.data.items()}
         props.append(episode_proprio(ep, features, obs_idx,
                                      relative=bool(spec.resolved(bool(features.cameras))
-                                                   .relative_obs)))
+                                                   .relative_obs),
+                                     objects_in_tcp=spec.objects_in_tcp))
         acts.append(episode_actions(ep, features, act_idx, t, relative=spec.relative))
         fbs.append(np.concatenate([ep[k][act_idx].reshape(n, spec.horizon, -1)
                                    for k in features.feedback], axis=-1).astype(np.float32))
@@ -326,15 +340,22 @@ def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> 
 
 
 def episode_proprio(ep: dict[str, NDArray[Any]], features: FeatureSpec,
-                    obs_idx: NDArray[np.intp], *, relative: bool) -> Array:
-    """(B, obs_steps, P) proprio features at ``obs_idx`` (B, obs_steps) of one episode."""
+                    obs_idx: NDArray[np.intp], *, relative: bool,
+                    objects_in_tcp: bool = False) -> Array:
+    """(B, obs_steps, P) proprio features at ``obs_idx`` (B, obs_steps) of one episode
+    (each object pose once per arm, in that arm's TCP frame, when ``objects_in_tcp``)."""
     parts = []
+    tcps = [ep[dataset_key(Key.ROBOT_TCP_POSE, a)][obs_idx].astype(np.float32)
+            for a in features.arms] if objects_in_tcp else []
     for key in features.proprio:
         x = ep[key][obs_idx].astype(np.float32)
         x = x.reshape(*obs_idx.shape, -1)
         parsed = parse_dataset_key(key)
         if relative and parsed is not None and parsed.key is Key.ROBOT_TCP_POSE:
             x = to_relative(x, x[:, -1:, :])
+        if objects_in_tcp and parsed is not None and parsed.key is Key.OBJECT_POSE:
+            parts += [to_relative(x, tcp) for tcp in tcps]
+            continue
         parts.append(x)
     return np.concatenate(parts, axis=-1).astype(np.float32)
 
@@ -351,6 +372,17 @@ def episode_actions(ep: dict[str, NDArray[Any]], features: FeatureSpec, act_idx:
         width = ep[dataset_key(Key.TARGET_GRIPPER_WIDTH, arm)][act_idx].astype(np.float32)
         parts += [pose, width.reshape(*act_idx.shape, 1)]
     return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def action_range(replay: ReplayData, features: FeatureSpec) -> tuple[Array, Array]:
+    """The range each action column must cover whatever the demonstrations commanded: a
+    gripper's from closed (0) to its widest measured opening; NaN elsewhere (the data's)."""
+    lo = np.full(features.action_dim, np.nan, np.float32)
+    hi = np.full(features.action_dim, np.nan, np.float32)
+    for i, arm in enumerate(features.arms):
+        width = replay.data[dataset_key(Key.ROBOT_GRIPPER_WIDTH, arm)]
+        lo[10 * i + 9], hi[10 * i + 9] = 0.0, float(np.max(width)) if len(width) else 0.0
+    return lo, hi
 
 
 def action_to_targets(action: NDArray[Any], base: dict[str, NDArray[Any]], features: FeatureSpec,

@@ -167,7 +167,7 @@ class PolicyMeta:
         model["image_hw"] = tuple(model["image_hw"])
         return cls(
             features=FeatureSpec.from_dict(d["features"]),
-            window=WindowSpec(**d["window"]),
+            window=WindowSpec(**{"objects_in_tcp": False, **d["window"]}),
             model=ModelConfig(**model),
             proprio_norm=Normalizer.from_dict(d["proprio_norm"]),
             action_norm=Normalizer.from_dict(d["action_norm"]),
@@ -293,7 +293,8 @@ class RDPPolicy:
               for k in self.features.proprio}
         proprio = self.meta.proprio_norm(episode_proprio(
             ep, self.features, np.arange(len(window))[None],
-            relative=bool(self.meta.window.relative_obs)))
+            relative=bool(self.meta.window.relative_obs),
+            objects_in_tcp=self.meta.window.objects_in_tcp))
         images = {k: torch.from_numpy(np.stack([resize_image(o.images[k], self.meta.model.image_hw)
                                                 for o in window])[None]).to(self.device)
                   for k in self.features.cameras}

@@ -27,6 +27,7 @@ from tactar.policy._data import (
     Normalizer,
     Windows,
     WindowSpec,
+    action_range,
     choose_features,
     load_replay,
     raw_windows,
@@ -199,7 +200,8 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
     train_w, val_w = _subset(windows, ~is_val), _subset(windows, is_val)
     meta = PolicyMeta(
         features=features, window=window, model=config.model,
-        proprio_norm=Normalizer.fit(train_w.proprio), action_norm=Normalizer.fit(train_w.actions),
+        proprio_norm=Normalizer.fit(train_w.proprio),
+        action_norm=Normalizer.fit(train_w.actions, include=action_range(replay, features)),
         feedback_norm=Normalizer.fit(train_w.feedback),
         latent_mean=np.zeros(config.model.latent_dim, np.float32),
         latent_std=np.ones(config.model.latent_dim, np.float32),

@@ -94,8 +94,10 @@ def test_runner_drives_the_simulated_arm_through_the_robot_interface(
     policy = RDPPolicy.load(trained.checkpoint)
     with open_episode("wipe", seed=77, tactile_images=False, cameras=False) as ep:
         sensors, _ = stream_names(ep)
+        # the interface, not the policy's skill: a policy trained for seconds may press the
+        # sponge harder than the demonstrations did (the force stop has its own test below)
         runner = PolicyRunner(policy, ep.robot, _SimReadings(sensors, {}, ep.task),
-                              RunnerConfig(execute_steps=8))
+                              RunnerConfig(execute_steps=8, max_contact_force_n=None))
         start = ep.robot.get_state("main").T_world_tcp.position.copy()
         period = round(1e9 / 24)
         next_ns = ep.robot.time_ns
