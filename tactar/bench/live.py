@@ -39,6 +39,7 @@ import numpy as np
 
 from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us, process_cpu_seconds
+from tactar.server.protocol import SCHEMA_VERSION as SCHEMA
 
 _TOKEN = "bench-live-token-0"
 
@@ -87,7 +88,8 @@ async def _controller(url: str, t0: float, load: dict[str, Any]) -> dict[str, An
     stats: dict[str, Any] = {"sent": 0, "drops": [], "rtt_ms": [], "rtt_flood_ms": [],
                              "states": 0, "engaged_states": 0}
     async with connect(url, max_size=2**24, max_queue=None) as ws:
-        await ws.send(json.dumps({"type": "hello", "schema": 1, "client": "bench-controller"}))
+        await ws.send(json.dumps({"type": "hello", "schema": SCHEMA,
+                                  "client": "bench-controller"}))
         welcome = json.loads(await ws.recv())
         arms = welcome["arms"]
         engaged = {a["name"]: False for a in arms}
@@ -149,7 +151,8 @@ async def _watchers(url: str, t0: float, load: dict[str, Any], n: int) -> list[i
 
     async def one(i: int) -> None:
         async with connect(url, max_size=2**24, max_queue=64) as ws:
-            await ws.send(json.dumps({"type": "hello", "schema": 1, "client": f"watcher{i}",
+            await ws.send(json.dumps({"type": "hello", "schema": SCHEMA,
+                                  "client": f"watcher{i}",
                                       "want_control": False}))
             while (left := end - time.monotonic()) > 0:
                 try:
@@ -174,7 +177,8 @@ async def _flood(url: str, t0: float, load: dict[str, Any]) -> dict[str, Any]:
     sent = 0
     period = 1.0 / load["flood_hz"]
     async with connect(url, max_size=2**24, max_queue=16) as ws:  # no token
-        await ws.send(json.dumps({"type": "hello", "schema": 1, "client": "flooder",
+        await ws.send(json.dumps({"type": "hello", "schema": SCHEMA,
+                                  "client": "flooder",
                                   "want_control": False}))
         ping = json.dumps({"type": "ping", "t_client_ms": 1.0})
         pongs = {"n": 0}
@@ -238,7 +242,8 @@ def _never_reading_client(port: int) -> socket.socket:
     buf = b""
     while b"\r\n\r\n" not in buf:
         buf += sock.recv(1)  # the handshake reply only, byte by byte
-    payload = json.dumps({"type": "hello", "schema": 1, "client": "never-reads",
+    payload = json.dumps({"type": "hello", "schema": SCHEMA,
+                                  "client": "never-reads",
                           "want_control": False}).encode()
     mask = os.urandom(4)
     masked = bytes(b ^ mask[i % 4] for i, b in enumerate(payload))

@@ -37,6 +37,7 @@ import numpy as np
 from tactar.bench._result import BenchResult, print_result
 from tactar.bench._util import Figure, machine_reference_us, process_cpu_seconds
 from tactar.camera import Frame, FrameSource
+from tactar.server.protocol import SCHEMA_VERSION as SCHEMA
 
 _NS = 1_000_000_000
 
@@ -270,13 +271,15 @@ async def _load(port: int, token: str, pid: int, opts: dict[str, Any]) -> dict[s
     async def viewer(i: int) -> None:
         slow = i == opts["viewers"] - 1 and opts["slow_viewer"]
         async with connect(base, max_queue=4 if slow else 256, max_size=2**22) as ws:
-            await ws.send(json.dumps({"type": "hello", "schema": 1, "client": f"viewer{i}",
+            await ws.send(json.dumps({"type": "hello", "schema": SCHEMA,
+                                  "client": f"viewer{i}",
                                       "want_control": False}))
             await reader(ws, fast[i], slow)
 
     async def controller() -> None:
         async with connect(f"{base}?token={token}", max_size=2**22) as ws:
-            await ws.send(json.dumps({"type": "hello", "schema": 1, "client": "bench"}))
+            await ws.send(json.dumps({"type": "hello", "schema": SCHEMA,
+                                  "client": "bench"}))
             task = asyncio.create_task(reader(ws, ctrl_stats, track=arm))
             period = 1.0 / opts["uplink_hz"]
             seq = 0

@@ -7,7 +7,10 @@ Figures:
   loop of ``tactar.benchFrame()``;
 - heap growth over the run after garbage collection (target: none);
 - uplink: `xr_frame` messages per XR frame, sent by the page and received by the real
-  server (target: exactly 1), sustained at the frame rate.
+  server (target: exactly 1), sustained at the frame rate;
+- the digital twin of a real simulated scene (the lift task: two arms and the cup): the
+  JavaScript it adds per frame (apply of a kind-3 frame, target <= 0.3 ms) and the bytes a
+  client receives for it at 60 Hz (target <= 50 KB/s).
 
 Needs Debian's ``chromium`` on PATH, the Python ``playwright`` package and ``npm ci`` in
 ``web/``. The page is served with cross-origin isolation headers for the work phase so
@@ -42,6 +45,10 @@ TARGET_WORK_MEDIAN_MS = 0.5
 HEAP_GROWTH_TARGET_BYTES_PER_FRAME = 4.0
 """Retained bytes per applied frame after GC; one leaked object per frame is >= 16 bytes."""
 HEAP_ROUNDS = 3
+TWIN_TASK = "lift"
+TARGET_TWIN_MS = 0.3
+TARGET_TWIN_KB_S = 50.0
+TWIN_HZ = 60.0
 HEAP_ROUND_FRAMES = 20_000
 
 
@@ -113,6 +120,59 @@ _MICRO_JS = """(n) => {
 }"""
 
 
+_RENDER_JS = """([mode, n]) => {
+  tactar.setTwinMode(mode);
+  const v = tactar.app.viewer, out = new Float64Array(n);
+  for (let i = 0; i < 50; i++) v.render();
+  for (let i = 0; i < n; i++) {
+    const t0 = performance.now();
+    v.render();
+    out[i] = performance.now() - t0;
+  }
+  const a = Array.from(out).sort((x, y) => x - y);
+  return {median: a[Math.floor(n / 2)], p99: a[Math.floor(0.99 * (n - 1))]};
+}"""
+"""JavaScript time of one three.js render of the scene (the twin drawn or off)."""
+
+_MICRO_JS_NO_TWIN = """(n) => {
+  const frames = tactar.benchTwinFrames(null);
+  try { return (""" + _MICRO_JS + """)(n); } finally { tactar.benchTwinFrames(frames); }
+}"""
+"""The same loop with the twin's frames taken out of the feed (the twin stays drawn)."""
+
+
+def _twin_traffic(task: str = TWIN_TASK, frames: int = 32) -> dict[str, Any] | None:
+    """A real task scene's ``scene`` message and ``frames`` kind-3 frames, 1/60 s apart,
+    exactly as the server sends them (None without the simulator)."""
+    try:
+        import tactar.sim as sim
+        from tactar.server import protocol as p
+        from tactar.sim.tasks import make_task
+    except ImportError:
+        return None
+    import base64
+
+    t = make_task(task, seed=0)
+    robot = sim.SimRobot(t.scene())
+    t.attach(robot)
+    scene_json = p.to_json(p.scene_to_wire(robot.twin_scene()))
+    out = []
+    for k in range(frames):
+        robot.step(1.0 / TWIN_HZ)
+        out.append(p.pack_twin(robot.twin_poses(), t_send_ns=k, index=k))
+    robot.close()
+    frame_bytes = len(out[0])
+    ws_header = 2 if frame_bytes < 126 else 4  # server -> client frames are not masked
+    return {
+        "task": task,
+        "scene_json": scene_json,
+        "frames_b64": [base64.b64encode(f).decode() for f in out],
+        "scene_bytes": len(scene_json.encode()),
+        "frame_bytes": frame_bytes,
+        "kb_per_s_at_60hz": (frame_bytes + ws_header) * TWIN_HZ / 1000.0,
+    }
+
+
 def _work_phase(browser, base: str, duration_s: float, heap_round_frames: int,
                 ) -> dict[str, object]:
     page = browser.new_page(viewport={"width": 960, "height": 640})
@@ -143,6 +203,20 @@ def _work_phase(browser, base: str, duration_s: float, heap_round_frames: int,
         per_frame.sort()
         arrows = page.evaluate("tactar.arrowCount()")
         errors = stats["loopErrors"]
+        twin = _twin_traffic()
+        if twin is not None:
+            drawn = page.evaluate("([s, f]) => tactar.benchTwin(s, f)",
+                                  [twin.pop("scene_json"), twin.pop("frames_b64")])
+            with_twin = page.evaluate(_MICRO_JS, 2000)
+            without = page.evaluate(_MICRO_JS_NO_TWIN, 2000)
+            render_on = page.evaluate(_RENDER_JS, ["opaque", 1000])
+            render_off = page.evaluate(_RENDER_JS, ["off", 1000])
+            page.evaluate("tactar.setTwinMode(null)")
+            twin.update(drawn=drawn, apply_with_twin_ms=with_twin, apply_without_twin_ms=without,
+                        render_with_twin_ms=render_on, render_without_twin_ms=render_off,
+                        twin_apply_ms=with_twin["median"] - without["median"],
+                        twin_render_ms=render_on["median"] - render_off["median"])
+            twin["twin_ms"] = twin["twin_apply_ms"] + twin["twin_render_ms"]
         return {
             "precise_timer": bool(isolated),
             "xr_frames": frames,
@@ -156,6 +230,7 @@ def _work_phase(browser, base: str, duration_s: float, heap_round_frames: int,
             "heap_growth_in_loop_bytes_per_frame": (heap1 - heap0) / max(1, frames),
             "heap_retained_bytes_per_frame": per_frame[len(per_frame) // 2],
             "heap_retained_rounds_bytes_per_frame": per_frame,
+            "twin": twin,
         }
     finally:
         page.close()
@@ -285,12 +360,28 @@ def run(*, duration_s: float = 5.0, uplink: bool = True,
         Figure(f"heap retained per applied frame (GC, {heap_round_frames} frames)",
                work["heap_retained_bytes_per_frame"], HEAP_GROWTH_TARGET_BYTES_PER_FRAME, "B"),
     ]
+    twin = work.get("twin")
+    if twin is not None:
+        figures += [
+            Figure(f"twin JS per frame, apply + render ({twin['task']}: "
+                   f"{twin['drawn']['bodies']} bodies, {twin['drawn']['elements']} elements), "
+                   "median", twin["twin_ms"], TARGET_TWIN_MS, "ms"),
+            Figure("twin downlink per client at 60 Hz", twin["kb_per_s_at_60hz"],
+                   TARGET_TWIN_KB_S, "KB/s"),
+        ]
     notes = [
         f"per-frame apply p99 {loop['p99']:.3f} ms, whole frame JS p99 "
         f"{work['frame_js_in_loop_ms']['p99']:.3f} ms, arrows drawn {work['arrows_drawn']}",
         f"heap after GC over the {work['xr_frames']}-frame render run: "
         f"{work['heap_growth_in_loop_bytes'] / 1024:+.1f} KiB (three.js / IWER / JIT warm-up)",
     ]
+    if twin is not None:
+        notes.append(
+            f"twin: apply median {twin['apply_with_twin_ms']['median']:.3f} ms with its frames, "
+            f"{twin['apply_without_twin_ms']['median']:.3f} ms without; three.js render "
+            f"{twin['render_with_twin_ms']['median']:.3f} ms drawn, "
+            f"{twin['render_without_twin_ms']['median']:.3f} ms off; {twin['frame_bytes']} B "
+            f"per frame, scene message {twin['scene_bytes'] / 1024:.1f} KiB once per connection")
     if uplink:
         up = results["uplink"]
         for label, key in (("uplink msgs sent by the page per XR frame", "sent_per_frame"),

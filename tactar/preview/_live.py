@@ -1,6 +1,7 @@
 """Live desktop view of a running ``tactar serve``: a WebSocket watcher (docs/protocol.md)
-drawing TCP frames, tactile and wrench arrows and camera images in viser, with recording
-buttons (they need the session token: the preview then asks for control)."""
+drawing the digital twin (arms and task objects, posed by the server's twin stream), TCP
+frames, tactile and wrench arrows and camera images in viser, with recording buttons (they
+need the session token: the preview then asks for control)."""
 
 from __future__ import annotations
 
@@ -16,8 +17,9 @@ from pydantic import ValidationError
 
 from tactar.geometry import Transform
 from tactar.preview._scene import ArmView, base_scene
+from tactar.preview._twin import TwinView
+from tactar.robot import TwinPoses
 from tactar.server import protocol as p
-from tactar.server.rest import ApiState
 
 log = logging.getLogger("tactar.preview")
 
@@ -41,8 +43,7 @@ class LivePreview:
         self.T_world_xr = Transform()
         self.images: dict[str, Any] = {}
         self.states = 0
-        self.bodies: Any = None
-        self.joint_updates = 0
+        self.twin: TwinView | None = None
         self._ws: Any = None
         self._stop = threading.Event()
         base_scene(server)
@@ -54,13 +55,14 @@ class LivePreview:
                 lambda _e, n=name: self.send({"type": "command", "name": n, "arm": None})
             )
         self._thread = threading.Thread(target=self._run, name="tactar-preview", daemon=True)
-        self._joints_thread = threading.Thread(
-            target=self._poll_joints, name="tactar-preview-joints", daemon=True
-        )
+
+    @property
+    def twin_updates(self) -> int:
+        """Twin frames applied so far."""
+        return 0 if self.twin is None else self.twin.updates
 
     def start(self) -> LivePreview:
         self._thread.start()
-        self._joints_thread.start()
         return self
 
     def close(self) -> None:
@@ -68,38 +70,6 @@ class LivePreview:
         if self._ws is not None:
             self._ws.close()
         self._thread.join(timeout=3.0)
-        self._joints_thread.join(timeout=3.0)
-
-    def _poll_joints(self, rate_hz: float = 20.0) -> None:
-        """Robot bodies from the MuJoCo model, posed by the joints in ``GET /api/state``.
-
-        The WebSocket carries TCP poses only; joints come from the REST view (robots that
-        expose none are drawn as TCP frames and a gripper).
-        """
-        import urllib.request
-
-        ctx = None
-        if self.url.startswith("https"):
-            ctx = ssl.create_default_context()
-            ctx.check_hostname = False
-            ctx.verify_mode = ssl.CERT_NONE
-        url = self.url.rstrip("/") + "/api/state"
-        while not self._stop.wait(1.0 / rate_hz):
-            try:
-                with urllib.request.urlopen(url, timeout=2.0, context=ctx) as reply:
-                    arms = ApiState.model_validate_json(reply.read()).arms
-            except Exception:  # server restarting: the WebSocket side reports it
-                continue
-            joints = {a: st.joints for a, st in arms.items() if st.joints is not None}
-            if not joints:
-                continue
-            if self.bodies is None:
-                self.bodies = _sim_bodies(self.server, sorted(joints))
-                if self.bodies is None:
-                    return
-            for state in joints.values():
-                self.bodies.set_joints(state.names, state.position)
-            self.joint_updates += 1
 
     def send(self, msg: dict[str, Any]) -> None:
         if self._ws is not None:
@@ -148,8 +118,8 @@ class LivePreview:
         if isinstance(msg, p.Welcome):
             self.T_world_xr = p.pose_from_wire(msg.T_xr_world).inverse()
             for arm in msg.arms:
-                if arm.name not in self.arms:
-                    self.arms[arm.name] = ArmView(self.server, arm.name)
+                if arm.name not in self.arms:  # a stand-in gripper unless the twin comes
+                    self.arms[arm.name] = ArmView(self.server, arm.name, gripper=not msg.twin)
             self.sensor_arm = {s.name: s.arm for s in msg.sensors}
             self.status.content = f"connected as {msg.role} {msg.reason}"
         elif isinstance(msg, p.StateMsg):
@@ -161,12 +131,27 @@ class LivePreview:
             self.status.content = (
                 f"recording: **{rec.state}** (saved {rec.saved}, {rec.elapsed_s:.1f} s)"
             )
+        elif isinstance(msg, p.SceneMsg):
+            if self.twin is None:
+                try:
+                    self.twin = TwinView(self.server, p.scene_from_wire(msg))
+                except ValueError as exc:
+                    log.warning("the server's scene is unreadable (%s); no twin", exc)
+                    return
+                self.twin.frame_camera()
         elif isinstance(msg, p.Event) and msg.name == "calibration":
             wire = p.WirePose.model_validate(msg.detail["T_xr_world"])
             self.T_world_xr = p.pose_from_wire(wire).inverse()
 
     def _binary(self, frame: p.BinaryFrame) -> None:
-        if frame.kind == p.KIND_ARROWS and frame.arrows is not None:
+        if frame.kind == p.KIND_TWIN and frame.twin is not None and frame.visible is not None:
+            if self.twin is not None:
+                t = frame.twin.astype(np.float64)
+                self.twin.set_poses(TwinPoses(
+                    time_ns=frame.t_capture_ns, position=t[:, :3],
+                    quat_wxyz=np.concatenate([t[:, 6:7], t[:, 3:6]], axis=1),
+                    visible=frame.visible))
+        elif frame.kind == p.KIND_ARROWS and frame.arrows is not None:
             arm = self.sensor_arm.get(frame.name)
             if arm in self.arms:
                 a = frame.arrows
@@ -182,19 +167,6 @@ class LivePreview:
                     self.images[frame.name].image = rgb
                 else:
                     self.images[frame.name] = self.server.gui.add_image(rgb, label=frame.name)
-
-
-def _sim_bodies(server: Any, arms: list[str]) -> Any:
-    """Bodies of the simulated arms (single "main", or "left"/"right"), or None."""
-    try:
-        import tactar.sim as sim  # sets MUJOCO_GL before mujoco loads
-        from tactar.preview._robot import RobotBodies
-
-        spec = sim.SceneSpec(arms=sim.SINGLE_ARM if arms == ["main"] else sim.BIMANUAL)
-        return RobotBodies(server, sim.build_model(spec), arms)
-    except Exception:  # not the simulator's arms: keep the TCP-frame view
-        log.info("no MuJoCo model for arms %s; drawing TCP frames only", arms)
-        return None
 
 
 def preview_live(

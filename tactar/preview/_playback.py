@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 
 from tactar.geometry import Transform
-from tactar.preview._robot import RobotBodies, sim_model_for
 from tactar.preview._scene import ArmView, base_scene
+from tactar.preview._twin import TwinView, frame_camera, sim_twin_for
 from tactar.record import Episode, load_episode
 from tactar.tactile import MarkerFrame
 
@@ -36,15 +36,16 @@ class Playback:
         t0, t1 = episode.time_range_ns()
         self.times_ns = timeline_ns(t0, t1, rate_hz)
         base_scene(server)
-        model = sim_model_for(episode.metadata) if episode.joints else None
+        # a simulated episode: its scene rebuilt (task, seed) and posed from the recording
+        self.kinematics = (sim_twin_for(episode.metadata, sorted(episode.arms))
+                           if episode.joints else None)
+        self.twin = TwinView(server, self.kinematics.scene) if self.kinematics else None
         self.arms = {
-            name: ArmView(server, name, gripper=model is None) for name in sorted(episode.arms)
+            name: ArmView(server, name, gripper=self.twin is None) for name in sorted(episode.arms)
         }
-        self.bodies = None
-        if model is not None:
-            self.bodies = RobotBodies(server, model, sorted(episode.joints))
         for name, tr in episode.arms.items():
             self.arms[name].set_trail(tr.position_m[:: max(1, len(tr.position_m) // 2000)])
+        self._framed = False
         self.profiles: dict[str, Any] = {}
         sensors = episode.metadata.get("sensors", {})
         for s in episode.markers:
@@ -108,10 +109,25 @@ class Playback:
                     view.set_target(
                         Transform(position=cmd.position_m[idx], quat_wxyz=cmd.quat_wxyz[idx])
                     )
-        if self.bodies is not None:
-            for jt in ep.joints.values():
+        if self.twin is not None and self.kinematics is not None:
+            joints = {}
+            for arm, jt in ep.joints.items():
                 i = int(self._nearest(jt.time_ns, t)[0])
-                self.bodies.set_joints(jt.names, jt.position[i])
+                joints[arm] = (jt.names, jt.position[i])
+            objects = {}
+            for name, ot in ep.objects.items():
+                if len(ot.time_ns):
+                    i = int(self._nearest(ot.time_ns, t)[0])
+                    objects[name] = Transform(position=ot.position_m[i], quat_wxyz=ot.quat_wxyz[i])
+            self.twin.set_poses(self.kinematics.pose(joints, objects, int(t[0])))
+        if not self._framed:  # open framed on the robot and the task
+            self._framed = True
+            if self.twin is not None:
+                self.twin.frame_camera()
+            else:
+                tcps = [tr.position_m for tr in ep.arms.values() if len(tr.position_m)]
+                if tcps:
+                    frame_camera(self.server, np.concatenate(tcps))
         for sensor, (profile, arm) in self.profiles.items():
             from tactar.tactile.field import marker_arrows
 

@@ -17,7 +17,7 @@ from typing import Any
 
 from tactar.geometry import Transform
 from tactar.record._recorder import Recorder
-from tactar.robot import ArmState, GripperCommand, Robot
+from tactar.robot import ArmState, GripperCommand, Robot, TwinPoses, TwinScene
 from tactar.tactile import ArrowField, MarkerFrame
 
 
@@ -92,6 +92,12 @@ class RecordingRobot(Robot):
 
     def joint_state(self, arm: str) -> tuple[tuple[str, ...], Any] | None:
         return self.robot.joint_state(arm)
+
+    def twin_scene(self) -> TwinScene | None:
+        return self.robot.twin_scene()
+
+    def twin_poses(self) -> TwinPoses | None:
+        return self.robot.twin_poses()
 
 
 class StateSampler:

@@ -81,6 +81,8 @@ class RecorderConfig:
             written; the data channels keep every sample.
         overflow: "drop" (live sources: never block a producer, count the drops) or
             "wait" (offline producers like the simulator: wait for the writer).
+        metadata: what every episode's metadata says besides its own (the server: the
+            source, and a simulated task's seed and variation so playback can rebuild it).
     """
 
     out_dir: Path = Path("recordings")
@@ -96,6 +98,7 @@ class RecorderConfig:
     compression: str = "zstd"
     display_rate_hz: float = 30.0
     overflow: Literal["drop", "wait"] = "drop"
+    metadata: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not 0.01 <= self.chunk_s <= 1.0:
@@ -546,7 +549,7 @@ class Recorder:
             "cameras": list(self.config.cameras),
             "host": platform.node(),
         }
-        for k, v in (extra or {}).items():
+        for k, v in {**self.config.metadata, **(extra or {})}.items():
             if k in ("format", "start_time_ns"):
                 raise ValueError(f"metadata key {k!r} is reserved")
             meta[k] = v

@@ -6,5 +6,25 @@ A TCP target goes in; TCP pose, wrench and gripper state come out. The simulated
 """
 
 from tactar.robot._interface import ArmState, GripperCommand, Robot
+from tactar.robot._twin import (
+    BodyRole,
+    Shape,
+    TwinBody,
+    TwinElement,
+    TwinMesh,
+    TwinPoses,
+    TwinScene,
+)
 
-__all__ = ["ArmState", "GripperCommand", "Robot"]
+__all__ = [
+    "ArmState",
+    "BodyRole",
+    "GripperCommand",
+    "Robot",
+    "Shape",
+    "TwinBody",
+    "TwinElement",
+    "TwinMesh",
+    "TwinPoses",
+    "TwinScene",
+]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+import math
 from dataclasses import dataclass, field
 from types import TracebackType
 
@@ -10,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tactar.geometry import Transform
+from tactar.robot._twin import TwinPoses, TwinScene
 
 
 @dataclass(frozen=True)
@@ -33,6 +35,12 @@ class ArmState:
     gripper_force_n: float = 0.0
     T_world_target: Transform | None = None
     holding: bool = True
+
+    @property
+    def tcp_force_n(self) -> float:
+        """Magnitude of the external force on the TCP (N)."""
+        f = self.wrench_tcp
+        return math.sqrt(float(f[0] * f[0] + f[1] * f[1] + f[2] * f[2]))
 
 
 @dataclass(frozen=True)
@@ -81,6 +89,17 @@ class Robot(abc.ABC):
 
         Optional: None when the robot does not expose joints.
         """
+        return None
+
+    def twin_scene(self) -> TwinScene | None:
+        """What the robot and its surroundings look like, for drawing a digital twin.
+
+        Optional: None when the robot has no model to show (the page then draws TCPs only).
+        """
+        return None
+
+    def twin_poses(self) -> TwinPoses | None:
+        """Where the moving bodies of :meth:`twin_scene` are now (never waits)."""
         return None
 
     def __enter__(self) -> Robot:

@@ -1,15 +1,15 @@
-"""REST endpoints: health, observable state, protocol description (typed; OpenAPI at
+"""REST endpoints: health, observable state, protocol description, the twin (typed; OpenAPI at
 ``/api/docs``). None of them waits for the control thread."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import JSONResponse
 
 from tactar.server._core import ServerCore
-from tactar.server._messages import RigInfo
+from tactar.server._messages import RigInfo, SceneMsg
 from tactar.server._rest import ApiState, Health
 
 
@@ -42,3 +42,12 @@ async def state(core: CoreDep) -> ApiState:
 async def protocol(core: CoreDep) -> RigInfo:
     """The schema version and the client-independent part of ``welcome``."""
     return core.rig_info()
+
+
+@router.get("/scene", response_model=SceneMsg, responses={404: {"description": "no twin"}})
+async def scene(core: CoreDep) -> SceneMsg:
+    """The digital twin's description (the ``scene`` message); 404 when the robot has no
+    model to show. Body poses stream over the WebSocket (kind-3 frames)."""
+    if core.downlink.scene is None:
+        raise HTTPException(status_code=404, detail="this robot has no twin")
+    return core.downlink.scene

@@ -30,6 +30,8 @@ def build_rig(settings: ServeSettings) -> Rig:
             task=settings.task or "teleop",
             clock=(lambda: robot.time_ns) if sim_clock else None,  # type: ignore[attr-defined]
             clock_name="sim" if sim_clock else "monotonic",
+            metadata=({"simulated": True, "seed": settings.seed, "variation": settings.variation}
+                      if settings.use_sim and settings.task else {"simulated": rig.simulated}),
         )
     return rig
 
@@ -70,7 +72,7 @@ def _sim_rig(settings: ServeSettings) -> Rig:
             cams.append(_camera_feed(sim.SimCamera(robot, name, fps=settings.streams.camera_hz),
                                      name, settings))
     rig = Rig(robot=robot, feeds=feeds, cameras=cams, wrench_profile=load_profile("ft-6axis"),
-              task=task)
+              task=task, simulated=True)
     rig.on_open.append(robot.start)
     return rig
 
@@ -96,6 +98,7 @@ def _real_rig(settings: ServeSettings) -> Rig:
         else:
             feeds.append(TactileFeed(profile, open_source(s.source), name=s.name, arm=s.arm))
     cams = [_camera_feed(open_source(c.source), c.name, settings) for c in settings.cameras]
-    rig = Rig(robot=robot, feeds=feeds, cameras=cams, wrench_profile=load_profile("ft-6axis"))
+    rig = Rig(robot=robot, feeds=feeds, cameras=cams, wrench_profile=load_profile("ft-6axis"),
+              simulated=True)  # the arm is simulated until a real-arm adapter exists
     rig.on_open.append(robot.start)
     return rig

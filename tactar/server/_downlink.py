@@ -72,6 +72,10 @@ class Downlink:
         }
         self.snapshot: Snapshot | None = None
         self.started_ns = time.monotonic_ns()
+        twin = core.robot.twin_scene()
+        self.scene: m.SceneMsg | None = m.scene_to_wire(twin) if twin is not None else None
+        self.scene_json = m.to_json(self.scene) if self.scene is not None else None
+        self._twin_index = 0
 
     # ------------------------------------------------------------- any thread
 
@@ -108,7 +112,8 @@ class Downlink:
         info = self.rig_info()
         return m.Welcome(client_id=client.id, role=client.role, reason=reason,
                          arms=info.arms, sensors=info.sensors, cameras=info.cameras,
-                         state_hz=info.state_hz, T_xr_world=info.T_xr_world)
+                         state_hz=info.state_hz, T_xr_world=info.T_xr_world,
+                         simulated=info.simulated, twin=info.twin)
 
     def rig_info(self) -> m.RigInfo:
         core = self._core
@@ -130,7 +135,8 @@ class Downlink:
                 for c in core.rig.cameras]
         return m.RigInfo(arms=arms, sensors=sensors, cameras=cams,
                          state_hz=core.settings.streams.state_hz,
-                         T_xr_world=m.pose_to_wire(core.calibration.T_xr_world))
+                         T_xr_world=m.pose_to_wire(core.calibration.T_xr_world),
+                         simulated=core.rig.simulated, twin=self.scene is not None)
 
     # ------------------------------------------------------------ state tick
 
@@ -155,6 +161,7 @@ class Downlink:
                 engaged=status.engaged,
                 holding=bool(st.holding),
                 fault=status.fault,
+                tcp_force_n=st.tcp_force_n,
             )
             for feed in core.rig.feeds:
                 if feed.arm == arm:
@@ -170,6 +177,18 @@ class Downlink:
                          controller_id=controller_id, echo=echo)
         self.snapshot = Snapshot(now_ns, snapshot_arms, recording, controller_id)
         core.to_loop(core.hub.broadcast, "state", m.to_json(msg))
+        if self.scene is not None:
+            self._publish_twin()
+
+    def _publish_twin(self) -> None:
+        """The moving bodies' poses, a frame per state tick (a slow client drops frames)."""
+        core = self._core
+        poses = core.robot.twin_poses()
+        if poses is None:
+            return
+        data = m.pack_twin(poses, t_send_ns=time.monotonic_ns(), index=self._twin_index)
+        self._twin_index += 1
+        core.to_loop(core.hub.broadcast, m.TWIN_STREAM, data)
 
     def _check_stale(self, now_ns: int) -> None:
         limit_ns = int(self._core.settings.streams.sensor_stale_s * 1e9)

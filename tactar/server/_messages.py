@@ -9,6 +9,7 @@ convert, through :mod:`tactar.geometry`.
 
 from __future__ import annotations
 
+import base64
 import struct
 from dataclasses import dataclass
 from typing import Annotated, Literal
@@ -18,10 +19,11 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
 
 from tactar.geometry import Transform, wxyz_to_xyzw, xyzw_to_wxyz
+from tactar.robot import TwinBody, TwinElement, TwinMesh, TwinPoses, TwinScene
 from tactar.tactile import ArrowField
 
-SCHEMA_VERSION = 1
-"""Bumped on any change to a message or the binary layout."""
+SCHEMA_VERSION = 2
+"""Bumped on any change to a message or the binary layout (2: the twin, ``tcp_force_n``)."""
 
 _Finite = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = tuple[_Finite, _Finite, _Finite]
@@ -189,6 +191,10 @@ class RigInfo(_Msg):
     buttons: dict[str, str] = Field(default_factory=lambda: dict(BUTTON_ACTIONS))
     state_hz: float
     T_xr_world: WirePose
+    simulated: bool = False
+    """The arms are simulated (the page draws the twin opaque in AR too)."""
+    twin: bool = False
+    """A ``scene`` message follows the welcome and kind-3 frames carry the body poses."""
 
     model_config = ConfigDict(extra="ignore", frozen=True, populate_by_name=True)
 
@@ -211,6 +217,8 @@ class ArmFlags(_Msg):
     """The arm holds its position (no target)."""
     fault: str = ""
     """Why the clutch was released by the server (deadman, jump guard, ...), or ""."""
+    tcp_force_n: float = 0.0
+    """Magnitude of the external force on the TCP (N): contact, for the haptics and HUD."""
 
 
 class ArmStateMsg(ArmFlags):
@@ -256,6 +264,90 @@ class Event(_Msg):
     detail: dict[str, object] = Field(default_factory=dict)
 
 
+class TwinBodyMsg(_Msg):
+    name: str
+    role: Literal["world", "arm", "object"]
+    arm: str | None = None
+    moving: bool
+    T_world_body: WirePose
+    """Robot world frame; final for a body that does not move."""
+
+
+class TwinElementMsg(_Msg):
+    body: Annotated[int, Field(ge=0)]
+    shape: Literal["plane", "sphere", "capsule", "ellipsoid", "cylinder", "box", "mesh"]
+    size: Vec3
+    """MuJoCo's sizes: half extents, radius and half length along z, ... (m)."""
+    rgba: Vec4
+    T_body_element: WirePose
+    mesh: Annotated[int, Field(ge=0)] | None = None
+    name: str = ""
+
+
+class TwinMeshMsg(_Msg):
+    vertex_count: Annotated[int, Field(ge=0)]
+    face_count: Annotated[int, Field(ge=0)]
+    vertices_b64: str
+    """Base64 of ``vertex_count`` x 3 little-endian float32 (m, the element's frame)."""
+    faces_b64: str
+    """Base64 of ``face_count`` x 3 little-endian uint32 vertex indices."""
+
+
+class SceneMsg(_Msg):
+    """The digital twin's description, sent once after ``welcome`` (also ``GET /api/scene``)."""
+
+    type: Literal["scene"] = "scene"
+    frame: Literal["world"] = "world"
+    bodies: list[TwinBodyMsg]
+    elements: list[TwinElementMsg]
+    meshes: list[TwinMeshMsg] = Field(default_factory=list)
+    moving: list[int]
+    """Indices into ``bodies`` in the order of the kind-3 frames' poses."""
+
+
+def scene_to_wire(scene: TwinScene) -> SceneMsg:
+    return SceneMsg(
+        bodies=[TwinBodyMsg(name=b.name, role=b.role, arm=b.arm, moving=b.moving,
+                            T_world_body=pose_to_wire(b.T_world_body)) for b in scene.bodies],
+        elements=[TwinElementMsg(body=e.body, shape=e.shape, size=e.size, rgba=e.rgba,
+                                 T_body_element=pose_to_wire(e.T_body_element), mesh=e.mesh,
+                                 name=e.name) for e in scene.elements],
+        meshes=[TwinMeshMsg(
+            vertex_count=len(mesh.vertices), face_count=len(mesh.faces),
+            vertices_b64=base64.b64encode(mesh.vertices.astype("<f4").tobytes()).decode(),
+            faces_b64=base64.b64encode(mesh.faces.astype("<u4").tobytes()).decode(),
+        ) for mesh in scene.meshes],
+        moving=list(scene.moving),
+    )
+
+
+def scene_from_wire(msg: SceneMsg) -> TwinScene:
+    """The description back; raises ValueError for indices or mesh data that do not fit."""
+    n = len(msg.bodies)
+    if any(e.body >= n for e in msg.elements) or any(not 0 <= i < n for i in msg.moving):
+        raise ValueError("scene: a body index past the body list")
+    if any(e.mesh is not None and e.mesh >= len(msg.meshes) for e in msg.elements):
+        raise ValueError("scene: a mesh index past the mesh list")
+    meshes = []
+    for mesh in msg.meshes:
+        v = np.frombuffer(base64.b64decode(mesh.vertices_b64), dtype="<f4")
+        f = np.frombuffer(base64.b64decode(mesh.faces_b64), dtype="<u4")
+        if v.size != 3 * mesh.vertex_count or f.size != 3 * mesh.face_count:
+            raise ValueError("scene: mesh data does not match its counts")
+        if f.size and int(f.max()) >= mesh.vertex_count:
+            raise ValueError("scene: a mesh face points past its vertices")
+        meshes.append(TwinMesh(v.reshape(-1, 3).astype(np.float32),
+                               f.reshape(-1, 3).astype(np.uint32)))
+    return TwinScene(
+        bodies=tuple(TwinBody(name=b.name, role=b.role, arm=b.arm, moving=b.moving,
+                              T_world_body=pose_from_wire(b.T_world_body)) for b in msg.bodies),
+        elements=tuple(TwinElement(body=e.body, shape=e.shape, size=e.size, rgba=e.rgba,
+                                   T_body_element=pose_from_wire(e.T_body_element), mesh=e.mesh,
+                                   name=e.name) for e in msg.elements),
+        meshes=tuple(meshes),
+    )
+
+
 ErrorCode = Literal[
     "malformed",
     "unknown_type",
@@ -277,10 +369,10 @@ class ErrorMsg(_Msg):
 
 
 Downlink = Annotated[
-    Welcome | StateMsg | Pong | Event | ErrorMsg, Field(discriminator="type")
+    Welcome | SceneMsg | StateMsg | Pong | Event | ErrorMsg, Field(discriminator="type")
 ]
-downlink_adapter: TypeAdapter[Welcome | StateMsg | Pong | Event | ErrorMsg] = TypeAdapter(
-    Downlink
+downlink_adapter: TypeAdapter[Welcome | SceneMsg | StateMsg | Pong | Event | ErrorMsg] = (
+    TypeAdapter(Downlink)
 )
 
 
@@ -294,6 +386,8 @@ def to_json(msg: _Msg) -> str:
 MAGIC = b"TACT"
 KIND_ARROWS = 1
 KIND_JPEG = 2
+KIND_TWIN = 3
+TWIN_STREAM = "twin"
 _HEADER = struct.Struct("<4sBBHqqII")
 HEADER_BYTES = _HEADER.size  # 32
 _ARROW_FLOATS = 7
@@ -310,6 +404,9 @@ class BinaryFrame:
         index: frame number within the stream.
         arrows: (N, 7) float32 ``[sx, sy, sz, ex, ey, ez, heat]`` for arrows, else None.
         jpeg: the JPEG bytes for a camera frame, else None.
+        twin: (N, 7) float32 ``[px, py, pz, qx, qy, qz, qw]`` of the moving bodies (robot
+            world frame) for a twin frame, else None.
+        visible: (E,) bool per scene element for a twin frame, else None.
     """
 
     kind: int
@@ -319,6 +416,8 @@ class BinaryFrame:
     index: int
     arrows: NDArray[np.float32] | None = None
     jpeg: bytes | None = None
+    twin: NDArray[np.float32] | None = None
+    visible: NDArray[np.bool_] | None = None
 
 
 def _pad4(n: int) -> int:
@@ -352,6 +451,20 @@ def pack_jpeg(name: str, jpeg: bytes, *, t_capture_ns: int, t_send_ns: int,
     return _pack(KIND_JPEG, name, t_capture_ns, t_send_ns, index, len(jpeg), jpeg)
 
 
+def pack_twin(poses: TwinPoses, *, t_send_ns: int, index: int) -> bytes:
+    """Body poses as a kind-3 frame: N x 7 float32 ``[p, q_xyzw]``, then uint32 E and E
+    visibility bits (LSB first), padded to 4 bytes."""
+    n = len(poses.position)
+    rec = np.empty((n, 7), dtype="<f4")
+    rec[:, 0:3] = poses.position
+    rec[:, 3:6] = poses.quat_wxyz[:, 1:4]
+    rec[:, 6] = poses.quat_wxyz[:, 0]
+    bits = np.packbits(np.asarray(poses.visible, bool), bitorder="little").tobytes()
+    tail = struct.pack("<I", len(poses.visible)) + bits + b"\0" * (_pad4(len(bits)) - len(bits))
+    return _pack(KIND_TWIN, TWIN_STREAM, poses.time_ns, t_send_ns, index, n,
+                 rec.tobytes() + tail)
+
+
 def unpack_binary(data: bytes) -> BinaryFrame:
     """Decode a binary frame; raises ValueError when it is not one."""
     if len(data) < HEADER_BYTES:
@@ -373,4 +486,16 @@ def unpack_binary(data: bytes) -> BinaryFrame:
         if len(payload) != count:
             raise ValueError("JPEG payload length does not match its count")
         return BinaryFrame(kind, name, t_cap, t_send, index, jpeg=bytes(payload))
+    if kind == KIND_TWIN:
+        body_bytes = count * 28
+        if len(payload) < body_bytes + 4:
+            raise ValueError("twin payload shorter than its poses")
+        (elements,) = struct.unpack_from("<I", payload, body_bytes)
+        nbits = (elements + 7) // 8
+        if len(payload) != body_bytes + 4 + _pad4(nbits):
+            raise ValueError("twin payload length does not match its counts")
+        poses = np.frombuffer(payload[:body_bytes], dtype="<f4").reshape(count, 7)
+        bits = np.frombuffer(payload[body_bytes + 4:body_bytes + 4 + nbits], dtype=np.uint8)
+        visible = np.unpackbits(bits, bitorder="little")[:elements].astype(bool)
+        return BinaryFrame(kind, name, t_cap, t_send, index, twin=poses, visible=visible)
     raise ValueError(f"unknown binary frame kind {kind}")

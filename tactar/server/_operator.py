@@ -26,6 +26,7 @@ import numpy as np
 from tactar.errors import ConfigError
 from tactar.geometry import Transform, quat_conjugate, quat_multiply
 from tactar.robot import ArmState, GripperCommand, Robot
+from tactar.server._messages import SCHEMA_VERSION as SCHEMA
 from tactar.server._run import ServerThread
 from tactar.server._settings import ServeSettings
 
@@ -110,7 +111,8 @@ class ScriptedOperator:
         self._latch: dict[str, tuple[Transform, Transform] | None] = dict.fromkeys(self.hands)
         self._ws = connect(f"{server.ws_url}?token={server.token}", max_queue=None,
                            open_timeout=10)
-        self._send({"type": "hello", "schema": 1, "client": "tactar scripted operator"})
+        self._send({"type": "hello", "schema": SCHEMA,
+                                  "client": "tactar scripted operator"})
         welcome = self._next("welcome")
         if welcome["role"] != "control":
             raise RuntimeError(f"the operator could not take control: {welcome['reason']}")

@@ -38,6 +38,7 @@ def attach_recorder(
     clock: Callable[[], int] | None = None,
     clock_name: str = "monotonic",
     state_hz: float = 120.0,
+    metadata: dict[str, object] | None = None,
 ) -> object:
     """Record ``rig`` into ``out_dir`` (one MCAP file per episode); returns the recorder.
 
@@ -59,7 +60,8 @@ def attach_recorder(
     tactile = [cast(_TrackedFeed, f) for f in rig.feeds if hasattr(f, "add_frame_callback")]
     sensors = {f.name: SensorInfo(profile=f.profile.name, arm=f.arm) for f in tactile}
     config = RecorderConfig(out_dir=os.fspath(out_dir), task=task, sensors=sensors,  # type: ignore[arg-type]
-                            cameras=[c.name for c in rig.cameras])
+                            cameras=[c.name for c in rig.cameras],
+                            metadata={"source": "teleop", **(metadata or {})})
     recorder = Recorder(config, clock=clock or time.monotonic_ns, clock_name=clock_name)
     robot = rig.robot
     sampler = StateSampler(robot, recorder, rate_hz=state_hz)

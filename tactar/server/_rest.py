@@ -145,7 +145,8 @@ def api_state(core: ServerCore) -> ApiState:
                 tcp=RobotPose.of(st.T_world_tcp), time_ns=int(st.time_ns),
                 gripper_width_m=float(st.gripper_width_m),
                 gripper_force_n=float(st.gripper_force_n), engaged=a.status.engaged,
-                holding=bool(st.holding), fault=a.status.fault, joints=joints)
+                holding=bool(st.holding), fault=a.status.fault, joints=joints,
+                tcp_force_n=st.tcp_force_n)
     control = core.control
     fault = ""
     if control.stalled:

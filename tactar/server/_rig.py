@@ -341,6 +341,7 @@ class Rig:
         task: the simulated task the robot performs (its objects and score), or None.
         controller_listener: called on the control thread with every tracked controller
             sample, ``(hand, sample, engaged)`` (the recorder's controller track).
+        simulated: the arms are simulated (the page shows their twin opaque, even in AR).
     """
 
     robot: Robot
@@ -352,6 +353,7 @@ class Rig:
     on_close: list[Callable[[], object]] = field(default_factory=list)
     controller_listener: Callable[[str, HandSample, bool], None] | None = None
     task: Any = None
+    simulated: bool = False
 
     def open(self) -> None:
         self.robot.connect()

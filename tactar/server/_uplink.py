@@ -147,9 +147,12 @@ class Uplink:
         client.hello_ok = True
         reason = core.arbiter.role_on_hello(client, msg.want_control)
         welcome = m.to_json(core.downlink.welcome(client, reason))
+        scene = core.downlink.scene_json
 
         def greet() -> None:  # on the loop: the welcome goes out before any stream
             client.reply(welcome)
+            if scene is not None:  # the twin's description, before its first poses
+                client.reply(scene)
             client.greeted = True
 
         core.to_loop(greet)

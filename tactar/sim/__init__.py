@@ -25,6 +25,7 @@ from tactar.sim._run import SimEpisode, SimRunConfig, SimRunResult, open_episode
 from tactar.sim._safety import SafetyLimits, Workspace
 from tactar.sim._scene import BIMANUAL, SINGLE_ARM, ArmMount, SceneSpec, build_model, scene_xml
 from tactar.sim._tactile import SimTactileSensor, SimTactileSource, TactileSample
+from tactar.sim._twin import KinematicTwin, TwinSampler
 
 
 def view_task(*args: Any, **kwargs: Any) -> None:
@@ -38,6 +39,7 @@ __all__ = [
     "BIMANUAL",
     "SINGLE_ARM",
     "ArmMount",
+    "KinematicTwin",
     "SafetyLimits",
     "SceneSpec",
     "SimCamera",
@@ -48,6 +50,7 @@ __all__ = [
     "SimTactileSensor",
     "SimTactileSource",
     "TactileSample",
+    "TwinSampler",
     "Workspace",
     "build_model",
     "open_episode",

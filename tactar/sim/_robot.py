@@ -14,11 +14,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from tactar.geometry import Transform, quat_to_matrix
-from tactar.robot import ArmState, GripperCommand, Robot
+from tactar.robot import ArmState, GripperCommand, Robot, TwinPoses, TwinScene
 from tactar.sim import _panda
 from tactar.sim._ik import ArmIK, rotation_error
 from tactar.sim._safety import SafetyLimits, WarningLimiter, Workspace, filter_target
 from tactar.sim._scene import PHYSICS_DT_S, SceneSpec, build_model
+from tactar.sim._twin import TwinSampler
 from tactar.sim._wrench import contact_wrench, held_bodies
 
 log = logging.getLogger("tactar.sim")
@@ -138,6 +139,8 @@ class SimRobot(Robot):
             m.name: self._make_arm(m.name, np.asarray(m.base_pos)) for m in self.scene.arms
         }
         self._callbacks: list[TickCallback] = []
+        self._twin: TwinSampler | None = None
+        self._twin_poses: TwinPoses | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._connected = False
@@ -198,6 +201,8 @@ class SimRobot(Robot):
             for arm in self._arms.values():
                 self._hold(arm)
                 arm.measured = self._measure(arm)
+            if self._twin is not None:
+                self._twin_poses = self._twin.sample(self.data, self.time_ns)
 
     def add_tick_callback(self, callback: TickCallback) -> None:
         """Call ``callback(robot)`` after every control tick (under the robot lock)."""
@@ -384,6 +389,25 @@ class SimRobot(Robot):
         names = tuple(self.model.joint(int(j)).name for j in joint_ids)
         return names, self._measurement(a).joints.copy()
 
+    def twin_scene(self) -> TwinScene:
+        """The scene's visible geoms and task sites; from now on every tick samples the
+        moving bodies for :meth:`twin_poses`."""
+        with self.lock:
+            if self._twin is None:
+                self._twin = TwinSampler(self.model, self.data, self.arm_names)
+                self._twin_poses = self._twin.sample(self.data, self.time_ns)
+            return self._twin.scene
+
+    def twin_poses(self) -> TwinPoses:
+        if self._twin is None:
+            self.twin_scene()
+        poses = self._twin_poses
+        if self.running and poses is not None:
+            return poses
+        with self.lock:
+            assert self._twin is not None
+            return self._twin.sample(self.data, self.time_ns)
+
     def joint_velocities(self, arm: str) -> Array:
         """(7,) measured joint velocities (rad/s)."""
         return self.data.qvel[self._arm(arm).ik.dof_adr].copy()
@@ -506,6 +530,8 @@ class SimRobot(Robot):
             R = d.site_xmat[a.tcp_site].reshape(3, 3)
             a.wrench = contact_wrench(m, d, a.ee_bodies | a.payload, a.arm_bodies, pos, R)
             a.measured = self._measure(a)
+        if self._twin is not None:
+            self._twin_poses = self._twin.sample(d, self.time_ns)
         for cb in self._callbacks:
             cb(self)
 

@@ -169,11 +169,12 @@ def test_playback_draws_the_recorded_state(folder: Path) -> None:
         server.stop()
 
 
-def test_playback_of_a_sim_episode_draws_robot_bodies(tmp_path: Path) -> None:
+def test_playback_of_a_sim_episode_draws_the_robot_and_the_task(tmp_path: Path) -> None:
     import viser
 
     from tactar.preview import Playback
     from tactar.record._sim import SimRecordConfig, record_sim_episodes
+    from tactar.schema import nearest_index
 
     (info,) = record_sim_episodes(
         SimRecordConfig(
@@ -184,12 +185,22 @@ def test_playback_of_a_sim_episode_draws_robot_bodies(tmp_path: Path) -> None:
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     try:
         pb = Playback(ep, server)
-        assert pb.bodies is not None and len(pb.bodies.frames) >= 10
+        assert pb.twin is not None and len(pb.twin.frames) >= 10
+        objects = pb.twin.object_names()
+        assert set(ep.objects) <= set(objects) and ep.objects  # the task's objects are drawn
         pb.show(len(pb.times_ns) - 1)
         # the hand body follows the recorded joints: it sits just above the recorded TCP
-        hand = pb.bodies.body_position("main/hand")
+        hand = pb.twin.body_position("main/hand")
         tcp = ep.arms["main"].position_m[-1]
         assert np.linalg.norm(hand - tcp) < 0.15
+        # each object sits where it was recorded
+        t = pb.times_ns[-1:]
+        for name, track in ep.objects.items():
+            i = int(nearest_index(track.time_ns, t)[0])
+            np.testing.assert_allclose(pb.twin.body_position(name), track.position_m[i],
+                                       atol=1e-6)
+        # the view opens framed on the robot and the task, not at viser's default
+        assert np.linalg.norm(np.asarray(server.initial_camera.look_at) - hand) < 1.0
     finally:
         server.stop()
 

@@ -44,15 +44,12 @@ def test_preview_watches_the_server_and_its_buttons_drive_the_recorder(tmp_path:
                 api = httpx.get(f"{srv.url}/api/state").json()["arms"]["main"]["tcp"]["position"]
                 np.testing.assert_allclose(tcp, api, atol=5e-3)  # XR -> world through calibration
                 assert _wait(lambda: bool(live.arms["main"].arrow_sensors))
-                # robot bodies from the MuJoCo model, posed by the server's joints
-                assert _wait(lambda: live.joint_updates > 2)
-                assert any(
-                    n.startswith("main/link")
-                    for n in (live.bodies.model.body(b).name for b in live.bodies.frames)
-                )
-                names, q = rig.robot.joint_state("main")
-                live.bodies.set_joints(names, q)
-                hand = live.bodies.body_position("main/hand")
+                # the twin: the server's scene, posed by its twin stream
+                assert _wait(lambda: live.twin_updates > 2)
+                assert live.twin is not None
+                names = [b.name for b in live.twin.scene.bodies]
+                assert "main/hand" in names and any(n.startswith("main/link") for n in names)
+                hand = live.twin.body_position("main/hand")
                 sim_hand = rig.robot.data.xpos[rig.robot.model.body("main/hand").id]
                 np.testing.assert_allclose(hand, sim_hand, atol=5e-3)
                 live.send({"type": "command", "name": "start_episode", "arm": None})

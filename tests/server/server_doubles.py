@@ -12,6 +12,7 @@ import numpy as np
 
 from tactar.camera import Frame, FrameSource
 from tactar.server import ArrowFeed, ArrowSample, ServeSettings
+from tactar.server import protocol as p
 from tactar.server.protocol import BinaryFrame, unpack_binary
 from tactar.tactile._types import ArrowField
 
@@ -100,7 +101,7 @@ def make_settings(tmp_path: Path, **overrides: object) -> ServeSettings:
 
 
 def hello(**kw: object) -> str:
-    return json.dumps({"type": "hello", "schema": 1, "client": "pytest", **kw})
+    return json.dumps({"type": "hello", "schema": p.SCHEMA_VERSION, "client": "pytest", **kw})
 
 
 def xr_frame(seq: int, *, dx: float = 0.0, grip: bool = False, trigger: float = 0.0,

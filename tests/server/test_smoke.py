@@ -9,6 +9,7 @@ import httpx
 import numpy as np
 
 from tactar.server import ServerThread
+from tactar.server import protocol as p
 from tests.server.server_doubles import TOKEN, ManualFeed, WsClient, hello, xr_frame
 from tests.teleop.teleop_doubles import TCP_HOME, RecordingRobot
 
@@ -36,7 +37,7 @@ def test_token_holder_controls_and_moves_the_arm(server: ServerThread,
     with WsClient(f"{server.ws_url}?token={TOKEN}") as ws:
         ws.send(hello())
         welcome = ws.next_json("welcome")
-        assert welcome["role"] == "control" and welcome["schema"] == 1
+        assert welcome["role"] == "control" and welcome["schema"] == p.SCHEMA_VERSION
         assert welcome["arms"][0]["name"] == "main" and welcome["arms"][0]["hand"] == "right"
         ws.send(xr_frame(0))
         ws.send(xr_frame(1, grip=True))
@@ -158,4 +159,4 @@ def test_the_rest_api_is_typed_and_documented(http: httpx.Client) -> None:
     assert "gripper_width_m" in components["ArmView"]["properties"]  # shared with `state`
     assert http.get("/docs", follow_redirects=True).status_code == 200
     protocol = http.get("/api/protocol").json()
-    assert protocol["schema"] == 1 and protocol["arms"][0]["name"] == "main"
+    assert protocol["schema"] == p.SCHEMA_VERSION and protocol["arms"][0]["name"] == "main"

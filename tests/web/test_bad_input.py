@@ -30,10 +30,10 @@ def pose(position: list, quat: list | None = None) -> dict:
     return {"position": position, "quaternion_xyzw": quat or [0, 0, 0, 1]}
 
 
-WELCOME_V2 = {"type": "welcome", "schema": 2, "client_id": 9, "role": "control", "arms": [],
+WELCOME_V9 = {"type": "welcome", "schema": 9, "client_id": 9, "role": "control", "arms": [],
               "sensors": [], "cameras": [], "state_hz": 60, "T_xr_world": pose([0, 0, 0])}
 BAD_TEXT = {
-    "unknown schema": json.dumps(WELCOME_V2),
+    "unknown schema": json.dumps(WELCOME_V9),
     "unknown type": '{"type": "teleport", "where": "moon"}',
     "not json": "{this is not json",
     "not an object": "[1, 2, 3]",
@@ -45,10 +45,35 @@ BAD_TEXT = {
     "string width": json.dumps(state(gripper_width_m="x")),
     "bad calibration event": json.dumps({"type": "event", "name": "calibration",
                                          "detail": {"T_xr_world": {"position": [1, 2]}}}),
+    "scene element past its bodies": json.dumps({
+        "type": "scene", "frame": "world", "moving": [],
+        "bodies": [{"name": "world", "role": "world", "moving": False,
+                    "T_world_body": pose([0, 0, 0])}],
+        "elements": [{"body": 4, "shape": "box", "size": [1, 1, 1], "rgba": [1, 1, 1, 1],
+                      "T_body_element": pose([0, 0, 0])}]}),
+    "scene mesh without data": json.dumps({
+        "type": "scene", "frame": "world", "moving": [0],
+        "bodies": [{"name": "cup", "role": "object", "moving": True,
+                    "T_world_body": pose([0, 0, 0])}],
+        "elements": [{"body": 0, "shape": "mesh", "size": [0, 0, 0], "rgba": [1, 1, 1, 1],
+                      "T_body_element": pose([0, 0, 0]), "mesh": 0}]}),
 }
 
 # binary frames built in the page: header (32 bytes), name, payload
 BINARY_JS = """(kind) => {
+  if (kind.startsWith("twin")) {  // kind 3: 2 poses, 5 visibility bits
+    const buf = new ArrayBuffer(32 + 4 + 2 * 28 + 4 + (kind === "twin-truncated" ? 0 : 4));
+    const dv = new DataView(buf);
+    "TACT".split("").forEach((ch, i) => dv.setUint8(i, ch.charCodeAt(0)));
+    dv.setUint8(4, 3); dv.setUint8(5, 2); dv.setUint16(6, 4, true); dv.setUint32(28, 2, true);
+    new Uint8Array(buf, 32, 4).set(new TextEncoder().encode("twin"));
+    const f = new Float32Array(buf, 36, 14);
+    f[6] = 1; f[13] = 1;
+    if (kind === "twin-nan") f[1] = NaN;
+    dv.setUint32(36 + 56, 5, true);
+    tactar.injectRaw(buf);
+    return;
+  }
   const name = new TextEncoder().encode("main/gel0");
   const pad = (name.length + 3) & ~3;
   const n = 63, floats = kind === "truncated" ? 10 : n * 7;
@@ -57,7 +82,7 @@ BINARY_JS = """(kind) => {
   const magic = kind === "magic" ? "XXXX" : "TACT";
   for (let i = 0; i < 4; i++) dv.setUint8(i, magic.charCodeAt(i));
   dv.setUint8(4, kind === "kind" ? 9 : 1);
-  dv.setUint8(5, kind === "schema" ? 7 : 1);
+  dv.setUint8(5, kind === "schema" ? 7 : 2);
   dv.setUint16(6, name.length, true);
   dv.setUint32(28, n, true);
   new Uint8Array(buf, 32, name.length).set(name);
@@ -67,7 +92,8 @@ BINARY_JS = """(kind) => {
   if (kind === "inf") f[3] = Infinity;
   tactar.injectRaw(buf);
 }"""
-BAD_BINARY = ["magic", "schema", "kind", "truncated", "nan", "inf"]
+BAD_BINARY = ["magic", "schema", "kind", "truncated", "nan", "inf", "twin-nan",
+              "twin-truncated"]
 
 
 def test_bad_messages_are_dropped_with_a_warning(page, live_server):
@@ -84,12 +110,12 @@ def test_bad_messages_are_dropped_with_a_warning(page, live_server):
         bad0 += 1
 
     warnings = page.evaluate("tactar.hud().warnings")
-    assert any("schema 2" in w for w in warnings), warnings
+    assert any("schema 9" in w for w in warnings), warnings
     assert any("dropped" in w for w in warnings), warnings
     assert page.is_visible("#hud-warnings li")
     frames_later(page, 10)
     # the page kept its rig and its role, and nothing non-finite reached the scene
-    assert page.evaluate("tactar.welcome().schema") == 1
+    assert page.evaluate("tactar.welcome().schema") == 2
     assert page.evaluate("tactar.connection().role") == "control"
     assert all(math.isfinite(v) for v in page.evaluate("tactar.tcpWorld('main')"))
     assert page.evaluate("tactar.arrowCount()") == 126

@@ -2,6 +2,7 @@
 // Keep `xrDevice` (the IWER XRDevice under ?emulate=quest3, else null) and `arrowCount()`.
 
 import { SyntheticFeed } from "./bench.js";
+import { Bad, decodeBinary, decodeText } from "./protocol.js";
 
 export function installApi(app, xrDevice) {
   const v = app.viewer;
@@ -22,6 +23,23 @@ export function installApi(app, xrDevice) {
       }
       return out;
     },
+    /** Bodies of the digital twin drawn now (0 when it is off or the robot has none). */
+    twinBodyCount: () => v.twin.bodyCount(),
+    /** Twin elements (geoms, marks) drawn now: an erased mark or the floor in AR is not. */
+    twinElementCount: () => v.twin.elementCount(),
+    twinMode: () => app.twinMode(),
+    /** null: the automatic choice. */
+    setTwinMode: (mode) => app.setTwinChoice(mode),
+    /** A twin body's origin in local-floor as drawn, or null. */
+    twinBodyWorld: (name) => v.twin.bodyWorldPosition(name),
+    twinFrames: () => v.twin.frames,
+    /** Desktop camera: {aimed, inView, span} for the robot and the task, or null. */
+    framing: () => v.framing(),
+    haptics: () => {
+      const h = app.haptics;
+      return { enabled: h.enabled, gain: h.gain, pulses: h.pulses, taps: h.taps, lastIntensity: h.lastIntensity };
+    },
+    setHaptics: (enabled, gain) => app.haptics.set(enabled, gain),
     welcome: () => app.welcome,
     state: () => app.state,
     /** TCP sphere of `arm` in local-floor (as drawn, calibration delta included), or null. */
@@ -91,6 +109,32 @@ export function installApi(app, xrDevice) {
       app.calibration.setFromServer(w.T_xr_world);
       app.feed = () => synthetic.feed(app);
       return { arms: w.arms.length, sensors: w.sensors.length };
+    },
+    /** Benchmark: add the twin of a real scene (its `scene` text and base64 kind-3 frames)
+     * to the synthetic feed; every benchFrame() then applies one of those frames too. */
+    benchTwin: (sceneText, framesB64) => {
+      if (!synthetic) api.benchSetup();
+      const scene = decodeText(sceneText);
+      if (scene instanceof Bad) throw new Error(`bench scene: ${scene.reason}`);
+      const frames = framesB64.map((b64) => {
+        const raw = atob(b64);
+        const buf = new ArrayBuffer(raw.length);
+        const u8 = new Uint8Array(buf);
+        for (let i = 0; i < raw.length; i++) u8[i] = raw.charCodeAt(i);
+        const f = decodeBinary(buf);
+        if (f instanceof Bad) throw new Error(`bench twin frame: ${f.reason}`);
+        return f;
+      });
+      v.twin.build(scene);
+      app._applyTwinMode();
+      synthetic.twinFrames = frames;
+      return { bodies: v.twin.bodyCount(), elements: v.twin.elementCount(), frames: frames.length };
+    },
+    /** Benchmark: swap the synthetic feed's twin frames (null: none); returns the old ones. */
+    benchTwinFrames: (frames) => {
+      const old = synthetic ? synthetic.twinFrames : null;
+      if (synthetic) synthetic.twinFrames = frames;
+      return old;
     },
     benchStop: () => { app.feed = null; app.benchMode = false; },
     /** One apply step outside the render loop (newest state + arrows + HUD); returns ms. */

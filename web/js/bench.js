@@ -3,7 +3,7 @@
 // arrow frames. `feed()` hands the next ones to the app exactly as the socket handlers do,
 // so the measured per-frame work is the real apply path.
 
-import { ARROW_FLOATS } from "./protocol.js";
+import { ARROW_FLOATS, SCHEMA } from "./protocol.js";
 
 const CYCLE = 32;
 
@@ -56,11 +56,12 @@ export class SyntheticFeed {
       }
     }
     this.k = 0;
+    this.twinFrames = null; // decoded kind-3 frames (api.benchTwin)
   }
 
   welcome() {
     return {
-      type: "welcome", schema: 1, client_id: 1, role: "control", reason: "", arms: this.arms,
+      type: "welcome", schema: SCHEMA, client_id: 1, role: "control", reason: "", arms: this.arms,
       sensors: this.sensors, cameras: [], buttons: {}, state_hz: 60,
       T_xr_world: { position: [0, 0.75, -0.6], quaternion_xyzw: [-0.5, 0.5, 0.5, 0.5] },
     };
@@ -74,5 +75,6 @@ export class SyntheticFeed {
       const name = this.sensors[i].name;
       app.pendingArrows.set(name, this.frames.get(name)[k]);
     }
+    if (this.twinFrames) app.pendingTwin = this.twinFrames[k % this.twinFrames.length];
   }
 }

@@ -2,16 +2,20 @@
 //
 // URL parameters: token (control token, from `tactar serve`), emulate=quest3 (IWER),
 // devui=0|1 (IWER DevUI; default on unless under automation), panels=world|head,
+// twin=opaque|ghost|off (default: opaque, and off in AR over a real arm),
 // offline=1 (no WebSocket; for the benchmark).
 
 import { Calibration } from "./calibration.js";
 import { Connection, wsUrl } from "./connection.js";
+import { bindControls } from "./controls.js";
 import { maybeEmulate } from "./emulate.js";
+import { Haptics } from "./haptics.js";
 import { Hud } from "./hud.js";
 import { CameraPanels } from "./panels.js";
-import { commandMessage, KIND_ARROWS, KIND_JPEG, XRFrameMessage } from "./protocol.js";
+import { commandMessage, KIND_ARROWS, KIND_JPEG, KIND_TWIN, XRFrameMessage } from "./protocol.js";
 import { Viewer } from "./scene.js";
 import { WorkMeter } from "./stats.js";
+import { chooseTwinMode, TWIN_MODES } from "./twin.js";
 import { sampleControllers } from "./xrinput.js";
 import { XRSessions } from "./xrsession.js";
 
@@ -39,6 +43,10 @@ class App {
     this.state = null; // newest applied state
     this.pendingState = null;
     this.pendingArrows = new Map(); // sensor name -> newest binary frame not yet drawn
+    this.pendingTwin = null; // newest twin frame not yet applied
+    this.twinChoice = TWIN_MODES.includes(params.get("twin")) ? params.get("twin") : null;
+    this.haptics = new Haptics();
+    this.armHands = new Map(); // arm -> "left" | "right"
     this.engaged = false;
     this.badCount = 0;
     this.loopErrors = 0;
@@ -78,7 +86,7 @@ class App {
       onStatus: (text) => { document.getElementById("xr-status").textContent = text; },
       onError: (text) => this.hud.warn("xr", text),
     });
-    this._bindButtons();
+    bindControls(this, document);
     this.viewer.renderer.setAnimationLoop((t, frame) => this._frame(t, frame));
   }
 
@@ -96,9 +104,23 @@ class App {
         if (m.role === "watch" && this.hadControl && this.token) this.command("take_control");
         this.hud.condition("schema", false);
         this.viewer.setRig(m.arms, m.sensors);
+        this.armHands = new Map(m.arms.map((a) => [a.name, a.hand]));
         this.panels.setCameras(m.cameras || []);
         this.calibration.setFromServer(m.T_xr_world);
         this.pendingArrows.clear();
+        this.pendingTwin = null;
+        if (!m.twin) this.viewer.twin.clear();
+        this._applyTwinMode();
+        break;
+      case "scene":
+        try {
+          this.viewer.twin.build(m);
+          this.viewer.desktopAimed = false;
+        } catch (err) {
+          this.viewer.twin.clear();
+          this._onBad({ reason: `twin not drawn: ${err && err.message}`, type: "scene" });
+        }
+        this._applyTwinMode();
         break;
       case "state":
         this.pendingState = m;
@@ -160,6 +182,8 @@ class App {
       this.pendingArrows.set(f.name, f);
     } else if (f.kind === KIND_JPEG) {
       this.panels.onFrame(f);
+    } else if (f.kind === KIND_TWIN) {
+      this.pendingTwin = f;
     }
   }
 
@@ -200,6 +224,10 @@ class App {
       }
       this.pendingArrows.clear();
     }
+    if (this.pendingTwin !== null) {
+      this.viewer.twin.apply(this.pendingTwin);
+      this.pendingTwin = null;
+    }
     this.calibration.armsDelta(this.viewer.armsRoot.matrix);
     this.calibration.frameMatrix(this.viewer.worldFrame.matrix);
     this.viewer.armsRoot.matrixWorldNeedsUpdate = true;
@@ -224,6 +252,9 @@ class App {
       if (frame && session) this._xrFrame(frame, session, t0);
       const t1 = performance.now();
       this.applyPending();
+      if (this.state !== null && this.role === "control") {
+        this.haptics.update(this.state.arms, (arm) => this.armHands.get(arm), session, t0);
+      }
       if (this.conn) {
         this.conn.tickRate(t0);
         this.hud.set("rttMs", this.conn.rttMs);
@@ -267,6 +298,7 @@ class App {
 
   _onSessionStart(mode) {
     this.viewer.setPassthrough(mode === "immersive-ar");
+    this._applyTwinMode();
     this.lastXrT = 0;
     this.placePanels = true; // in front of wherever the user stands
     this.hud.dirty = true;
@@ -274,27 +306,44 @@ class App {
 
   _onSessionEnd() {
     this.viewer.setPassthrough(false);
+    this._applyTwinMode();
     this.viewer.onResize();
     this.hud.dirty = true;
   }
 
-  // -------------------------------------------------------------------- page controls
+  // ------------------------------------------------------------------------ the twin
 
-  _bindButtons() {
-    const $ = (id) => document.getElementById(id);
-    $("calib-start").addEventListener("click", () => this.calibration.start());
-    $("calib-save").addEventListener("click", () => this.calibration.save());
-    $("calib-cancel").addEventListener("click", () => this.calibration.cancel());
-    $("calib-reset").addEventListener("click", () => this.calibration.reset());
-    $("take-control").addEventListener("click", () => this.command("take_control"));
-    $("panels-space").addEventListener("click", () => {
-      this.panels.setSpace(this.panels.space === "world" ? "head" : "world");
-      $("panels-space").textContent = `Panels: ${this.panels.space}`;
+  twinMode() {
+    return chooseTwinMode({
+      choice: this.twinChoice, ar: this._inAR(), calibrating: this.calibration.active,
+      simulated: !this.welcome || this.welcome.simulated !== false,
     });
+  }
+
+  setTwinChoice(mode) {
+    if (mode !== null && !TWIN_MODES.includes(mode)) throw new Error(`unknown twin mode ${mode}`);
+    this.twinChoice = mode;
+    this._applyTwinMode();
+  }
+
+  _inAR() {
+    return !!this.xr && this.xr.mode === "immersive-ar" && this.viewer.renderer.xr.isPresenting;
+  }
+
+  _applyTwinMode() {
+    const ar = this._inAR();
+    const mode = this.twinMode();
+    this.viewer.twin.setMode(mode, ar);
+    const el = document.getElementById("twin-mode");
+    if (el) {
+      el.textContent = `Twin: ${mode}`;
+      el.hidden = !this.viewer.twin.built;
+    }
   }
 
   _calibrationChanged() {
     const c = this.calibration;
+    this._applyTwinMode();
     if (c.lastError) {
       this.hud.warn("calib", c.lastError);
       c.lastError = "";

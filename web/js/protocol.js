@@ -1,14 +1,16 @@
-// Wire protocol, schema 1 (docs/protocol.md is the single source of truth).
+// Wire protocol, schema 2 (docs/protocol.md is the single source of truth).
 //
 // Decoding never throws: every decoder returns either a message or a `Bad` with a reason
 // the HUD shows. Messages with an unknown schema, missing fields, wrong types or
 // non-finite numbers are dropped whole.
 
-export const SCHEMA = 1;
+export const SCHEMA = 2;
 export const CLIENT_NAME = "tactar-web/0.1";
 
 export const KIND_ARROWS = 1;
 export const KIND_JPEG = 2;
+export const KIND_TWIN = 3;
+export const TWIN_FLOATS = 7;
 export const HEADER_BYTES = 32;
 export const ARROW_FLOATS = 7;
 const MAGIC = [0x54, 0x41, 0x43, 0x54]; // "TACT"
@@ -64,6 +66,40 @@ function checkWelcome(m) {
   if (m.cameras !== undefined && !Array.isArray(m.cameras)) return "bad cameras";
   if (!isNum(m.state_hz)) return "state_hz missing";
   if (!isPose(m.T_xr_world)) return "T_xr_world missing or not finite";
+  if (m.simulated !== undefined && !isBool(m.simulated)) return "bad simulated";
+  if (m.twin !== undefined && !isBool(m.twin)) return "bad twin";
+  return null;
+}
+
+const SHAPES = new Set(["plane", "sphere", "capsule", "ellipsoid", "cylinder", "box", "mesh"]);
+
+function checkScene(m) {
+  if (m.frame !== "world") return "scene frame is not world";
+  if (!Array.isArray(m.bodies) || !Array.isArray(m.elements) || !Array.isArray(m.moving)) {
+    return "scene without bodies, elements or moving";
+  }
+  const meshes = m.meshes === undefined ? [] : m.meshes;
+  if (!Array.isArray(meshes)) return "bad meshes";
+  const n = m.bodies.length;
+  for (const b of m.bodies) {
+    if (!isObj(b) || !isStr(b.name) || !isStr(b.role) || !isBool(b.moving) || !isPose(b.T_world_body)) {
+      return "bad scene body";
+    }
+  }
+  for (const e of m.elements) {
+    if (!isObj(e) || !isInt(e.body) || e.body < 0 || e.body >= n || !SHAPES.has(e.shape) ||
+        !finiteArray(e.size, 3) || !finiteArray(e.rgba, 4) || !isPose(e.T_body_element)) {
+      return "bad scene element";
+    }
+    if (e.shape === "mesh" && !(isInt(e.mesh) && e.mesh >= 0 && e.mesh < meshes.length)) {
+      return "scene mesh element without its mesh";
+    }
+  }
+  for (const k of m.moving) if (!isInt(k) || k < 0 || k >= n) return "bad scene moving index";
+  for (const mesh of meshes) {
+    if (!isObj(mesh) || !isInt(mesh.vertex_count) || !isInt(mesh.face_count) ||
+        !isStr(mesh.vertices_b64) || !isStr(mesh.faces_b64)) return "bad scene mesh";
+  }
   return null;
 }
 
@@ -77,6 +113,7 @@ function checkState(m) {
     if (!isNum(a.gripper_width_m)) return `arm ${name}: gripper_width_m missing or not finite`;
     if (!isBool(a.engaged) || !isBool(a.holding)) return `arm ${name}: engaged/holding missing`;
     if (a.fault !== undefined && !isStr(a.fault)) return `arm ${name}: bad fault`;
+    if (a.tcp_force_n !== undefined && !isNum(a.tcp_force_n)) return `arm ${name}: bad tcp_force_n`;
   }
   const r = m.recording;
   if (!isObj(r) || !isStr(r.state) || !isInt(r.episode)) return "recording missing";
@@ -106,6 +143,7 @@ function checkEvent(m) {
 
 const CHECKS = {
   welcome: checkWelcome,
+  scene: checkScene,
   state: checkState,
   pong: (m) => (isNum(m.t_client_ms) ? null : "pong without t_client_ms"),
   event: checkEvent,
@@ -136,8 +174,9 @@ const _decoder = new TextDecoder();
 
 /**
  * Decode a binary frame (ArrayBuffer): {kind, name, tCaptureNs, tSendNs, index, count,
- * arrows: Float32Array (count * 7) | null, jpeg: Uint8Array | null}, or a Bad.
- * The arrow view aliases the buffer (no copy).
+ * arrows: Float32Array (count * 7) | null, jpeg: Uint8Array | null,
+ * twin: Float32Array (count * 7: p, q_xyzw) | null, visible: Uint8Array (bits) | null,
+ * elements: number}, or a Bad. The views alias the buffer (no copy).
  */
 export function decodeBinary(buf) {
   if (!(buf instanceof ArrayBuffer)) return new Bad("binary frame is not an ArrayBuffer", "binary");
@@ -161,6 +200,9 @@ export function decodeBinary(buf) {
     index: dv.getUint32(24, true),
     arrows: null,
     jpeg: null,
+    twin: null,
+    visible: null,
+    elements: 0,
   };
   const payload = buf.byteLength - start;
   if (kind === KIND_ARROWS) {
@@ -173,6 +215,19 @@ export function decodeBinary(buf) {
   } else if (kind === KIND_JPEG) {
     if (payload !== count) return new Bad(`camera ${name}: length does not match count`, "camera");
     frame.jpeg = new Uint8Array(buf, start, count);
+  } else if (kind === KIND_TWIN) {
+    const poseBytes = count * TWIN_FLOATS * 4;
+    if (payload < poseBytes + 4) return new Bad("twin: shorter than its poses", "twin");
+    const elements = dv.getUint32(start + poseBytes, true);
+    const bitBytes = (elements + 7) >> 3;
+    if (payload !== poseBytes + 4 + ((bitBytes + 3) & ~3)) return new Bad("twin: length does not match its counts", "twin");
+    const a = new Float32Array(buf, start, count * TWIN_FLOATS);
+    for (let i = 0; i < a.length; i++) {
+      if (!Number.isFinite(a[i])) return new Bad("twin: non-finite pose", "twin");
+    }
+    frame.twin = a;
+    frame.elements = elements;
+    frame.visible = new Uint8Array(buf, start + poseBytes + 4, bitBytes);
   } else {
     return new Bad(`unknown binary kind ${kind}`, "binary");
   }

@@ -5,6 +5,7 @@
 //   scene [local-floor]
 //     camera                      head pose in XR; children are head-locked (HUD, panels)
 //     worldFrame [robot world]    matrix = T_xr_world (shown / edited in calibration)
+//       twin                      the server's scene; bodies posed by kind-3 frames (twin.js)
 //     armsRoot                    identity, or the calibration delta while calibrating
 //       arm.tcp [tcp]             T_xr_tcp from `state`
 //         sphere, tcp axes
@@ -14,6 +15,7 @@
 import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 import { ArrowField } from "./arrows.js";
+import { Twin } from "./twin.js";
 
 export const TCP_SPHERE_RADIUS_M = 0.01;
 
@@ -175,6 +177,7 @@ export class Viewer {
     this.worldFrame.matrixAutoUpdate = false;
     this.worldFrame.add(axes(0.15, 0.004));
     scene.add(this.worldFrame);
+    this.twin = new Twin(this.worldFrame);
 
     this.armsRoot = new THREE.Group();
     this.armsRoot.name = "armsRoot";
@@ -242,9 +245,20 @@ export class Viewer {
     return n;
   }
 
-  /** Point the desktop camera at the first TCP once. */
+  /** Frame the robot and the task once (the twin, when there is one; else the first TCP). */
   maybeAimDesktop() {
     if (this.desktopAimed || this.renderer.xr.isPresenting) return;
+    const twin = this.twin;
+    if (twin.built && twin.mode !== "off") {
+      if (twin.frames === 0) return; // its first poses are on the way
+      this.scene.updateMatrixWorld();
+      const box = twin.taskBounds();
+      if (box) {
+        this._frameBox(box);
+        this.desktopAimed = true;
+        return;
+      }
+    }
     for (const a of this.arms.values()) {
       if (!a.hasPose) continue;
       this.scene.updateMatrixWorld();
@@ -255,6 +269,41 @@ export class Viewer {
       this.desktopAimed = true;
       return;
     }
+  }
+
+  /** Look at `box` from the robot's front, above and to its right, all of it in view. */
+  _frameBox(box) {
+    const c = box.getCenter(new THREE.Vector3());
+    const radius = 0.5 * box.getSize(new THREE.Vector3()).length();
+    const half = THREE.MathUtils.degToRad(this.camera.fov / 2);
+    const dist = (radius / Math.sin(Math.min(half, half * this.camera.aspect))) * 1.05;
+    const m = this.worldFrame.matrixWorld;
+    const ex = new THREE.Vector3().setFromMatrixColumn(m, 0).normalize();
+    const ey = new THREE.Vector3().setFromMatrixColumn(m, 1).normalize();
+    const ez = new THREE.Vector3().setFromMatrixColumn(m, 2).normalize();
+    const dir = ex.multiplyScalar(1.0).addScaledVector(ey, -0.55).addScaledVector(ez, 0.65).normalize();
+    this.camera.position.copy(c).addScaledVector(dir, dist);
+    this.controls.target.copy(c);
+    this.controls.update();
+  }
+
+  /** Whether the desktop camera has the robot and the task in view: the task bounds'
+   * corners in normalised device coordinates, and the share of the view they span. */
+  framing() {
+    const box = this.twin.taskBounds();
+    if (!box) return null;
+    this.camera.updateMatrixWorld();
+    let inView = true;
+    const lo = [Infinity, Infinity], hi = [-Infinity, -Infinity];
+    for (let i = 0; i < 8; i++) {
+      const p = new THREE.Vector3(i & 1 ? box.max.x : box.min.x, i & 2 ? box.max.y : box.min.y,
+        i & 4 ? box.max.z : box.min.z).project(this.camera);
+      if (!(Math.abs(p.x) <= 1 && Math.abs(p.y) <= 1 && p.z < 1)) inView = false;
+      lo[0] = Math.min(lo[0], p.x); lo[1] = Math.min(lo[1], p.y);
+      hi[0] = Math.max(hi[0], p.x); hi[1] = Math.max(hi[1], p.y);
+    }
+    const span = Math.max(hi[0] - lo[0], hi[1] - lo[1]) / 2;
+    return { aimed: this.desktopAimed, inView, span };
   }
 
   render() {
