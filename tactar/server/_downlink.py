@@ -21,6 +21,7 @@ from tactar.robot import ArmState
 from tactar.server import _messages as m
 from tactar.server._hub import Client
 from tactar.server._rig import ArrowSample
+from tactar.tactile import ArrowField, MountSpec
 from tactar.teleop import ArmStatus
 
 if TYPE_CHECKING:
@@ -72,6 +73,11 @@ class Downlink:
         }
         self.snapshot: Snapshot | None = None
         self.started_ns = time.monotonic_ns()
+        # finger-mounted pads: their arrows ride on the finger, wherever the gripper opened
+        self._fingers: dict[str, tuple[str, MountSpec]] = {
+            f.name: (f.arm, f.profile.mount) for f in core.rig.feeds
+            if f.profile is not None and f.profile.mount.finger_axis is not None
+        }
         twin = core.robot.twin_scene()
         self.scene: m.SceneMsg | None = m.scene_to_wire(twin) if twin is not None else None
         self.scene_json = m.to_json(self.scene) if self.scene is not None else None
@@ -94,9 +100,25 @@ class Downlink:
 
         return publish
 
+    def _on_finger(self, name: str, field: ArrowField) -> ArrowField:
+        """A finger pad's arrows moved from its nominal mount to where the newest state tick
+        saw its finger (the twin draws the finger there)."""
+        arm, mount = self._fingers[name]
+        snap = self.snapshot
+        arm_snap = snap.arms.get(arm) if snap is not None else None
+        if arm_snap is None:
+            return field
+        offset = mount.finger_offset_m(arm_snap.state.gripper_width_m)
+        if offset is None or not np.all(np.isfinite(offset)):
+            return field
+        off = offset.astype(np.float32)
+        return ArrowField(start_tcp=field.start_tcp + off, end_tcp=field.end_tcp + off,
+                          heat=field.heat)
+
     def publish_arrows(self, name: str, sample: ArrowSample) -> None:
         """Pack one arrow frame and hand it to the loop (any thread)."""
-        data = m.pack_arrows(name, sample.field, t_capture_ns=sample.time_ns,
+        field = self._on_finger(name, sample.field) if name in self._fingers else sample.field
+        data = m.pack_arrows(name, field, t_capture_ns=sample.time_ns,
                              t_send_ns=time.monotonic_ns(), index=sample.index)
         self._core.to_loop(self._core.hub.broadcast, f"arrows/{name}", data)
         st = self.sensors.get(name)

@@ -56,6 +56,8 @@ class ArrowFeed(abc.ABC):
     kind: Literal["optical", "force"] = "optical"
     rate_hz: float
     marker_count: int = 0
+    profile: SensorProfile | None = None
+    """The sensor's model (its mount on the arm, display settings), when it has one."""
 
     @abc.abstractmethod
     def start(self, publish: Publish) -> None:
@@ -100,7 +102,7 @@ class TactileFeed(ArrowFeed):
 
         self.name = name
         self.arm = arm
-        self.profile = profile
+        self.profile: SensorProfile = profile
         self.rate_hz = float(profile.fps)
         self.marker_count = profile.markers.count if profile.markers is not None else 0
         self._publish: Publish | None = None
@@ -146,7 +148,7 @@ class WrenchFeed(ArrowFeed):
     def __init__(self, arm: str, profile: SensorProfile, *, rate_hz: float) -> None:
         self.arm = arm
         self.name = f"{arm}/wrench"
-        self.profile = profile
+        self.profile: SensorProfile = profile
         self.rate_hz = float(rate_hz)
         self.marker_count = 0
         self._publish: Publish | None = None

@@ -22,7 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 from tactar.server._rig import ArrowFeed, Publish, deliver_tracked
-from tactar.tactile import MarkerFrame
+from tactar.tactile import MarkerFrame, SensorProfile
 
 log = logging.getLogger("tactar.server")
 
@@ -33,7 +33,6 @@ def _worker(conn: Any) -> None:
 
     cv2.setNumThreads(1)
     from tactar.camera import Frame, FrameSource
-    from tactar.tactile import SensorProfile
     from tactar.tactile.baseline import DisplayArrows
     from tactar.tactile.pipeline import TactilePipeline
     from tactar.tactile.synth import TactileImageRenderer
@@ -198,7 +197,7 @@ class SimPadFeed(ArrowFeed):
         self.sensor = sensor
         self.name = sensor.name
         self.arm = arm
-        self.profile = sensor.profile
+        self.profile: SensorProfile = sensor.profile
         self.rate_hz = float(sensor.profile.fps)
         self.marker_count = sensor.profile.markers.count if sensor.profile.markers else 0
         self._worker = worker

@@ -77,7 +77,7 @@ class ProcessTactileFeed(ArrowFeed):
                  name: str, arm: str) -> None:
         self.name = name
         self.arm = arm
-        self.profile = profile
+        self.profile: SensorProfile = profile
         self.rate_hz = float(profile.fps)
         self.marker_count = profile.markers.count if profile.markers is not None else 0
         self._factory = source_factory

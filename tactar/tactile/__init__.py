@@ -10,6 +10,7 @@ Typical use::
 
 from tactar.tactile._image import to_working_image
 from tactar.tactile._profile import (
+    MountSpec,
     SensorProfile,
     available_profiles,
     builtin_profile_names,
@@ -33,6 +34,7 @@ __all__ = [
     "MarkerDetector",
     "MarkerFrame",
     "MarkerTracker",
+    "MountSpec",
     "SensorProfile",
     "TactilePCA",
     "TactilePipeline",

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from tactar.errors import ConfigError
@@ -57,11 +58,32 @@ class MarkerSpec(_Strict):
 class MountSpec(_Strict):
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     quaternion_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    finger_axis: tuple[float, float, float] | None = Field(
+        default=None, description="for a sensor on a gripper finger: the unit direction "
+        "(TCP frame) it moves in as the gripper opens; None: fixed to the TCP")
+    nominal_opening_m: float = Field(
+        default=0.0, ge=0.0, description="gripper opening at which `position` holds")
+
+    @field_validator("finger_axis")
+    @classmethod
+    def _unit_axis(cls, v: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+        if v is not None and not abs(float(np.linalg.norm(v)) - 1.0) < 1e-3:
+            raise ValueError("finger_axis must be a unit vector")
+        return v
 
     @property
     def T_tcp_sensor(self) -> Transform:
-        """Pose of the sensor frame in the TCP frame (gel: x right, y down, z out of the gel)."""
+        """Pose of the sensor frame in the TCP frame (gel: x right, y down, z out of the gel)
+        at the nominal opening."""
         return Transform(position=np.array(self.position), quat_wxyz=np.array(self.quaternion_wxyz))
+
+    def finger_offset_m(self, opening_m: float) -> NDArray[np.float64] | None:
+        """How far (TCP frame) a finger-mounted sensor is from ``position`` at ``opening_m``
+        (each finger moves half the opening change); None for a sensor fixed to the TCP."""
+        if self.finger_axis is None:
+            return None
+        axis = np.asarray(self.finger_axis, dtype=np.float64)
+        return axis * (0.5 * (float(opening_m) - self.nominal_opening_m))
 
 
 class DisplaySpec(_Strict):

@@ -137,6 +137,16 @@ class WsClient:
     def send(self, payload: str | bytes) -> None:
         self.ws.send(payload)
 
+    def drain(self) -> int:
+        """Drop what has arrived so far (the next message is a fresh one); returns how many."""
+        n = 0
+        while True:
+            try:
+                self.ws.recv(timeout=0)
+            except TimeoutError:
+                return n
+            n += 1
+
     def next_json(self, kind: str, *, timeout_s: float = 10.0,
                   where: Callable[[dict], bool] | None = None) -> dict:
         """The next JSON message of ``type == kind`` (and ``where``), skipping others."""

@@ -121,3 +121,41 @@ def test_buttons_record_an_episode_of_the_simulated_session(sim_server: ServerTh
     assert sorted(episode.markers) == ["main_gelsight_mini", "main_mctac_5x5"]
     assert sorted(episode.metadata["sensors"]) == ["main_gelsight_mini", "main_mctac_5x5"]
     assert "right" in episode.controllers
+
+
+def test_finger_pad_arrows_ride_on_their_fingers(tmp_path: Path) -> None:
+    """Each pad's arrows are drawn where its finger is, open or closed (the twin draws the
+    fingers there), not at the profile's nominal opening."""
+    settings = make_settings(tmp_path, sim=True, sim_cameras=False)
+    rig = build_rig(settings)
+    robot = rig.robot
+    pads = {"main/gelsight-mini": "main/gel_a", "main/mctac-5x5": "main/gel_b"}
+
+    def offsets(ws: WsClient) -> dict[str, float]:
+        """Arrow centroid minus gel surface, along the closing axis (TCP y), per pad (m)."""
+        ws.drain()
+        out = {}
+        for name, site in pads.items():
+            frame = ws.next_binary(name=name)
+            with robot.lock:
+                st = robot.get_state("main")
+                gel = st.T_world_tcp.inverse().apply(robot.data.site_xpos[robot.model.site(site).id])
+            out[name] = float(frame.arrows[:, 1].mean() - gel[1])
+        return out
+
+    with ServerThread(settings, rig=rig) as srv, \
+            WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        ws.next_json("welcome")
+        open_ = offsets(ws)
+        seq = 0
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:  # trigger held: the fingers close on nothing
+            ws.send(xr_frame(seq, grip=True, trigger=1.0))
+            seq += 1
+            time.sleep(1 / 60)
+        assert state_of(srv)["gripper_width_m"] < 0.01
+        closed = offsets(ws)
+    # within the arrows' 1 mm lift off the gel, open (80 mm) and closed alike
+    for name in pads:
+        assert abs(open_[name]) < 2e-3 and abs(closed[name]) < 2e-3, (name, open_, closed)
