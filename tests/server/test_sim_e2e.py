@@ -139,7 +139,8 @@ def test_finger_pad_arrows_ride_on_their_fingers(tmp_path: Path) -> None:
             frame = ws.next_binary(name=name)
             with robot.lock:
                 st = robot.get_state("main")
-                gel = st.T_world_tcp.inverse().apply(robot.data.site_xpos[robot.model.site(site).id])
+                at = robot.data.site_xpos[robot.model.site(site).id]
+                gel = st.T_world_tcp.inverse().apply(at)
             out[name] = float(frame.arrows[:, 1].mean() - gel[1])
         return out
 
