@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tactar.robot import ArmState
+from tactar.robot import ArmState, TwinPoses
 from tactar.server import _messages as m
 from tactar.server._hub import Client
 from tactar.server._rig import ArrowSample
@@ -62,6 +62,20 @@ class Snapshot:
     controller_id: int | None
 
 
+TWIN_STILL_M = 1e-5
+"""Bodies that moved less than this (m, and as much in quaternion components) since the
+last twin frame are still: no frame is sent for them."""
+
+
+def _same_twin(poses: TwinPoses, sent: TwinPoses | None) -> bool:
+    if sent is None or poses.position.shape != sent.position.shape:
+        return False
+    return (bool(np.array_equal(poses.visible, sent.visible))
+            and float(np.max(np.abs(poses.position - sent.position), initial=0.0)) < TWIN_STILL_M
+            and float(np.max(np.abs(poses.quat_wxyz - sent.quat_wxyz), initial=0.0))
+            < TWIN_STILL_M)
+
+
 class Downlink:
     """The downlink streams of one server."""
 
@@ -82,6 +96,9 @@ class Downlink:
         self.scene: m.SceneMsg | None = m.scene_to_wire(twin) if twin is not None else None
         self.scene_json = m.to_json(self.scene) if self.scene is not None else None
         self._twin_index = 0
+        self._twin_sent: TwinPoses | None = None
+        self.last_twin: bytes | None = None
+        """The newest twin frame sent (a new client gets it right after the scene)."""
 
     # ------------------------------------------------------------- any thread
 
@@ -203,14 +220,17 @@ class Downlink:
             self._publish_twin()
 
     def _publish_twin(self) -> None:
-        """The moving bodies' poses, a frame per state tick (a slow client drops frames)."""
+        """The moving bodies' poses, a frame per state tick, in the bulk slot: a client's
+        arrows and state go out first, and a slow client drops twin frames, never queues."""
         core = self._core
         poses = core.robot.twin_poses()
-        if poses is None:
-            return
+        if poses is None or _same_twin(poses, self._twin_sent):
+            return  # nothing moved by more than the page could show
         data = m.pack_twin(poses, t_send_ns=time.monotonic_ns(), index=self._twin_index)
         self._twin_index += 1
-        core.to_loop(core.hub.broadcast, m.TWIN_STREAM, data)
+        self._twin_sent = poses
+        self.last_twin = data
+        core.to_loop(core.hub.broadcast, m.TWIN_STREAM, data, True)  # after arrows and state
 
     def _check_stale(self, now_ns: int) -> None:
         limit_ns = int(self._core.settings.streams.sensor_stale_s * 1e9)

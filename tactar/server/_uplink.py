@@ -154,6 +154,9 @@ class Uplink:
             if scene is not None:  # the twin's description, before its first poses
                 client.reply(scene)
             client.greeted = True
+            twin = core.downlink.last_twin
+            if scene is not None and twin is not None:  # where the bodies are now (a still
+                client.offer(m.TWIN_STREAM, twin, bulk=True)  # scene sends no new frame)
 
         core.to_loop(greet)
 

@@ -45,7 +45,7 @@ def test_preview_watches_the_server_and_its_buttons_drive_the_recorder(tmp_path:
                 np.testing.assert_allclose(tcp, api, atol=5e-3)  # XR -> world through calibration
                 assert _wait(lambda: bool(live.arms["main"].arrow_sensors))
                 # the twin: the server's scene, posed by its twin stream
-                assert _wait(lambda: live.twin_updates > 2)
+                assert _wait(lambda: live.twin_updates >= 1)  # a still arm: the newest frame
                 assert live.twin is not None
                 names = [b.name for b in live.twin.scene.bodies]
                 assert "main/hand" in names and any(n.startswith("main/link") for n in names)

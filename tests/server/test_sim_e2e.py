@@ -160,3 +160,38 @@ def test_finger_pad_arrows_ride_on_their_fingers(tmp_path: Path) -> None:
     # within the arrows' 1 mm lift off the gel, open (80 mm) and closed alike
     for name in pads:
         assert abs(open_[name]) < 2e-3 and abs(closed[name]) < 2e-3, (name, open_, closed)
+
+
+def test_twin_frames_flow_while_bodies_move_and_a_new_client_gets_the_newest(
+        sim_server: ServerThread) -> None:
+    def twin_frames(ws: WsClient, seconds: float, send=None) -> list:
+        frames, seq, deadline = [], 0, time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if send is not None:
+                ws.send(send(seq))
+                seq += 1
+            try:
+                frames.append(ws.next_binary(name="twin", timeout_s=1 / 60))
+            except TimeoutError:
+                pass
+        return frames
+
+    with WsClient(f"{sim_server.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        welcome = ws.next_json("welcome")
+        scene = ws.next_json("scene")
+        assert welcome["twin"] is True and scene["moving"]
+        first = ws.next_binary(name="twin")  # where the bodies are now, right after the scene
+        assert first.twin.shape == (len(scene["moving"]), 7)
+        assert first.visible.shape == (len(scene["elements"]),)
+        time.sleep(0.5)
+        ws.drain()
+        still = twin_frames(ws, 1.0)
+        # grip held, the hand 5 cm forward: the arm moves and its poses stream
+        moving = twin_frames(ws, 1.0, lambda k: xr_frame(k, grip=k > 0,  # press, then hold
+                                                          dx=0.05 * min(1, k / 40)))
+    assert len(still) <= 2, len(still)  # nothing moves: (almost) nothing is sent
+    assert len(moving) >= 20, len(moving)
+    hand = [b["name"] for b in scene["bodies"]].index("main/hand")
+    row = scene["moving"].index(hand)
+    assert np.linalg.norm(moving[-1].twin[row, :3] - first.twin[row, :3]) > 0.02

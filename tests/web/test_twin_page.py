@@ -115,7 +115,7 @@ def test_ar_twin_draws_the_model_follows_the_grip_and_the_objects(page, task_ser
     assert page.evaluate("tactar.twinElementCount()") == expected
     names = {b.name for b in scene.bodies}
     assert "cup" in names and all(f"{a}/hand" in names for a in robot.arm_names)
-    wait_for(page, "tactar.twinFrames() > 10")
+    wait_for(page, "tactar.twinFrames() >= 1")
     T = T_xr_world(welcome)
 
     # grip held, controller 8 cm up: the drawn hand moves as /api/state's TCP does
@@ -229,7 +229,7 @@ def test_erased_marks_vanish_and_contact_is_felt_growing_with_force(page, task_s
 def test_desktop_view_opens_framed_on_the_robot_and_the_task(page, task_server):
     srv = task_server
     open_page(page, srv.page_url(), enter_ar=False)
-    wait_for(page, "tactar.twinBodyCount() > 0 && tactar.twinFrames() > 3")
+    wait_for(page, "tactar.twinBodyCount() > 0 && tactar.twinFrames() >= 1")
     robot = srv.rig.robot
     # desktop: opaque with the floor
     expected = visible_elements_in_the_model(robot.model, robot.arm_names, ar=False)
@@ -301,7 +301,7 @@ def test_over_a_real_arm_the_twin_is_off_in_ar_and_a_ghost_while_calibrating(pag
         open_page(page, srv.page_url())
         welcome = wait_for(page, "tactar.welcome()")
         assert welcome["simulated"] is False and welcome["twin"] is True
-        wait_for(page, "tactar.app.viewer.twin.built && tactar.twinFrames() > 3")
+        wait_for(page, "tactar.app.viewer.twin.built && tactar.twinFrames() >= 1")
         assert page.evaluate("tactar.twinMode()") == "off"
         assert page.evaluate("tactar.twinBodyCount()") == 0
         page.evaluate("tactar.calibration.start()")
