@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -170,10 +171,8 @@ def test_twin_frames_flow_while_bodies_move_and_a_new_client_gets_the_newest(
             if send is not None:
                 ws.send(send(seq))
                 seq += 1
-            try:
+            with contextlib.suppress(TimeoutError):
                 frames.append(ws.next_binary(name="twin", timeout_s=1 / 60))
-            except TimeoutError:
-                pass
         return frames
 
     with WsClient(f"{sim_server.ws_url}?token={TOKEN}") as ws:
