@@ -38,6 +38,10 @@ def serve_command(
         str | None, typer.Option(help="the task's perturbation: none, before-contact, "
                                       "after-contact")
     ] = None,
+    policy: Annotated[
+        Path | None, typer.Option("--policy", help="a trained policy (RUN folder from tactar "
+                                  "train) drives the arms; squeeze a grip to take an arm over")
+    ] = None,
     config: Annotated[
         Path | None, typer.Option("--config", help="TOML file of serve settings")
     ] = None,
@@ -63,10 +67,13 @@ def serve_command(
         task=task,
         seed=seed,
         variation=variation,
+        policy=policy,
         record_dir=record_dir,
         record=False if no_record else None,
     )
     robot = "simulated arm" if settings.use_sim else "configured sensors"
+    if settings.policy is not None:
+        robot += f", driven by the policy {settings.policy}"
 
     def on_ready(session_token: str, cert: CertificatePaths | None) -> None:
         typer.echo(banner(settings, session_token, cert, robot=robot, qr=not no_qr))

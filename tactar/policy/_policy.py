@@ -276,18 +276,20 @@ class RDPPolicy:
         self._history.append(obs)
         del self._history[: -self._keep]
 
-    def _window(self) -> list[Observation]:
+    def window(self) -> list[Observation]:
+        """The observations the next plan conditions on (a snapshot: the list is new)."""
         w = self.meta.window
         n = len(self._history)
         idx = [max(0, n - 1 - w.obs_stride * k) for k in range(w.obs_steps - 1, -1, -1)]
         return [self._history[i] for i in idx]
 
     @torch.no_grad()
-    def plan(self) -> None:
-        """Sample a latent chunk from the observation history (the slow policy)."""
-        if not self._history:
+    def sample(self, window: list[Observation] | None = None) -> Plan:
+        """Sample a latent chunk from ``window`` (default: the current one) without
+        installing it: the slow policy, safe to run on another thread than :meth:`act`."""
+        window = window if window is not None else self.window()
+        if not window:
             raise RuntimeError("observe() at least one step before plan()")
-        window = self._window()
         # the window as a one-window "episode", cut exactly as in training
         ep = {k: np.stack([np.asarray(o.values[k], np.float32).reshape(-1) for o in window])
               for k in self.features.proprio}
@@ -303,11 +305,47 @@ class RDPPolicy:
         z = z * torch.from_numpy(self.meta.latent_std).to(z) + torch.from_numpy(
             self.meta.latent_mean).to(z)
         tokenizer = self.model.tokenizer
-        self._state = _Chunk(z, 0) if tokenizer is None else tokenizer.start(z)
-        latest = self._history[-1]
-        self._base = {a: np.asarray(latest.values[dataset_key(Key.ROBOT_TCP_POSE, a)], np.float32)
-                      for a in self.features.arms}
+        state = _Chunk(z, 0) if tokenizer is None else tokenizer.start(z)
+        latest = window[-1]
+        base = {a: np.asarray(latest.values[dataset_key(Key.ROBOT_TCP_POSE, a)], np.float32)
+                for a in self.features.arms}
+        return Plan(state=state, base=base, observation=latest)
+
+    def install(self, plan: Plan, *, skip: int = 0) -> None:
+        """Execute ``plan`` from now on, its first ``skip`` actions dropped (latency
+        matching: they are in the past when it arrives)."""
+        self._state, self._base = plan.state, plan.base
         self.plans += 1
+        self.skip(skip)
+
+    def plan(self) -> None:
+        """Sample a latent chunk from the observation history (the slow policy)."""
+        self.install(self.sample())
+
+    @torch.no_grad()
+    def preview(self, plan: Plan) -> dict[str, NDArray[np.float32]]:
+        """Where ``plan`` takes each arm's TCP: (T, 3) world positions of its actions,
+        decoded with the feedback of its observation held constant (the fast policy then
+        corrects them with the feedback as it comes)."""
+        tokenizer = self.model.tokenizer
+        fb_t = None
+        if tokenizer is not None and self.meta.model.uses_feedback:
+            o = plan.observation
+            fb = np.concatenate([np.asarray(o.values[k], np.float32).reshape(-1)
+                                 for k in self.features.feedback])
+            fb_t = torch.from_numpy(self.meta.feedback_norm(fb))[None].to(self.device)
+        state = plan.state
+        out: dict[str, list[NDArray[np.float32]]] = {a: [] for a in self.features.arms}
+        for step in range(self.horizon):
+            if tokenizer is None:
+                action = state.actions[:, step]
+            else:
+                action, state = tokenizer.step(state, fb_t)
+            a = self.meta.action_norm.inverse(action[0].cpu().numpy())
+            for arm, (pose, _) in action_to_targets(
+                    a, plan.base, self.features, relative=self.meta.window.relative).items():
+                out[arm].append(pose[:3])
+        return {arm: np.asarray(v, np.float32) for arm, v in out.items()}
 
     @property
     def steps_left(self) -> int:
@@ -345,6 +383,16 @@ class RDPPolicy:
         feedback (they are already in the past when the plan arrives)."""
         for _ in range(min(steps, max(0, self.steps_left - 1))):
             self.act()
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A sampled chunk not yet executed: the decoder state, the TCP poses its relative
+    actions are anchored to, and the observation it was sampled from."""
+
+    state: Any
+    base: dict[str, NDArray[np.float32]]
+    observation: Observation
 
 
 @dataclass(frozen=True)

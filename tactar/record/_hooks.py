@@ -44,6 +44,11 @@ class RecordingRobot(Robot):
         self.source = source
         self._clock = clock
 
+    def with_source(self, source: str) -> RecordingRobot:
+        """The same robot and recorder, its commands recorded with another ``source`` (the
+        policy's beside the operator's)."""
+        return RecordingRobot(self.robot, self.recorder, source=source, clock=self._clock)
+
     def __getattr__(self, name: str) -> Any:  # SimRobot extras: time_ns, model, step, ...
         return getattr(self.robot, name)
 

@@ -23,6 +23,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
+from typing import TYPE_CHECKING, Literal
 
 from tactar.server import _messages as m
 from tactar.server._arbiter import ControlArbiter
@@ -34,6 +35,9 @@ from tactar.server._rig import Rig, WrenchFeed
 from tactar.server._settings import ServeSettings
 from tactar.server._uplink import Uplink
 from tactar.teleop import Teleoperator, XRCalibration, load_calibration
+
+if TYPE_CHECKING:
+    from tactar.server._policy import LivePolicy
 
 log = logging.getLogger("tactar.server")
 
@@ -58,6 +62,13 @@ class ServerCore:
         self.teleop = Teleoperator(self.robot, settings.teleop, on_action=self.uplink.on_action)
         self.arbiter = ControlArbiter(self)
         self.downlink = Downlink(self)
+        self.policy: LivePolicy | None = None
+        if settings.policy is not None:
+            from tactar.server._policy import LivePolicy
+
+            self.policy = LivePolicy(self, settings.policy,
+                                     max_contact_force_n=settings.policy_max_force_n)
+            self.teleop.shared = True
         self.ready = False
         self.loop: asyncio.AbstractEventLoop | None = None
         self.frame_lag_ns: collections.deque[int] = collections.deque(maxlen=4096)
@@ -83,6 +94,12 @@ class ServerCore:
     def controller_id(self) -> int | None:
         return self.arbiter.controller_id
 
+    def driver(self, arm: str) -> Literal["teleop", "policy", "hold"]:
+        """Who drives ``arm``: the operator's engaged clutch, the policy, or nobody."""
+        if self.policy is not None:
+            return self.policy.driver(arm)
+        return "teleop" if self.teleop.status(arm).engaged else "hold"
+
     # ------------------------------------------------------------------ lifetime
 
     async def start(self) -> None:
@@ -91,6 +108,8 @@ class ServerCore:
         await asyncio.to_thread(self.rig.open)
         await asyncio.to_thread(self._start_feeds)  # worker processes take a moment
         self.control.start()
+        if self.policy is not None:
+            self.policy.start()
         self.ready = True
 
     def _start_feeds(self) -> None:
@@ -118,6 +137,8 @@ class ServerCore:
                 return
             self._closed = True
         self.ready = False
+        if self.policy is not None:
+            self.policy.close()
         self.control.stop()
         with contextlib.suppress(Exception):
             self.teleop.release_all("server stopping")

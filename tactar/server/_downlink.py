@@ -26,6 +26,7 @@ from tactar.teleop import ArmStatus
 
 if TYPE_CHECKING:
     from tactar.server._core import ServerCore
+    from tactar.server._policy import PlanView
 
 log = logging.getLogger("tactar.server")
 
@@ -132,6 +133,19 @@ class Downlink:
         return ArrowField(start_tcp=field.start_tcp + off, end_tcp=field.end_tcp + off,
                           heat=field.heat)
 
+    def publish_plan(self, plan: PlanView, rate_hz: float) -> None:
+        """The slow policy's newest chunk for one arm, mapped into the page's frame (any
+        thread; a slow client gets the newest plan only)."""
+        core = self._core
+        T = core.calibration.T_xr_world
+        points = T.apply(np.asarray(plan.positions_world, np.float64))
+        msg = m.PlanMsg(arm=plan.arm, index=plan.index,
+                        points_xr=[(float(x), float(y), float(z)) for x, y, z in points],
+                        skipped=plan.skipped,
+                        age_ms=max(0.0, (time.monotonic_ns() - plan.t_ns) * 1e-6),
+                        rate_hz=rate_hz)
+        core.to_loop(core.hub.broadcast, f"plan/{plan.arm}", m.to_json(msg))
+
     def publish_arrows(self, name: str, sample: ArrowSample) -> None:
         """Pack one arrow frame and hand it to the loop (any thread)."""
         field = self._on_finger(name, sample.field) if name in self._fingers else sample.field
@@ -201,6 +215,7 @@ class Downlink:
                 holding=bool(st.holding),
                 fault=status.fault,
                 tcp_force_n=st.tcp_force_n,
+                driver=core.driver(arm),
             )
             for feed in core.rig.feeds:
                 if feed.arm == arm:

@@ -22,8 +22,9 @@ from tactar.geometry import Transform, wxyz_to_xyzw, xyzw_to_wxyz
 from tactar.robot import TwinBody, TwinElement, TwinMesh, TwinPoses, TwinScene
 from tactar.tactile import ArrowField
 
-SCHEMA_VERSION = 2
-"""Bumped on any change to a message or the binary layout (2: the twin, ``tcp_force_n``)."""
+SCHEMA_VERSION = 3
+"""Bumped on any change to a message or the binary layout (2: the twin, ``tcp_force_n``;
+3: ``driver``, the ``plan`` message)."""
 
 _Finite = Annotated[float, Field(allow_inf_nan=False)]
 Vec3 = tuple[_Finite, _Finite, _Finite]
@@ -219,6 +220,8 @@ class ArmFlags(_Msg):
     """Why the clutch was released by the server (deadman, jump guard, ...), or ""."""
     tcp_force_n: float = 0.0
     """Magnitude of the external force on the TCP (N): contact, for the haptics and HUD."""
+    driver: Literal["teleop", "policy", "hold"] = "hold"
+    """Who drives the arm: the operator (clutch engaged), the policy, or nobody (it holds)."""
 
 
 class ArmStateMsg(ArmFlags):
@@ -259,9 +262,29 @@ class Pong(_Msg):
 class Event(_Msg):
     type: Literal["event"] = "event"
     name: Literal[
-        "control", "recording", "calibration", "tactile_reset", "sensor_stale", "sensor_ok"
+        "control", "recording", "calibration", "tactile_reset", "sensor_stale", "sensor_ok",
+        "policy", "intervention_start", "intervention_end"
     ]
     detail: dict[str, object] = Field(default_factory=dict)
+
+
+class PlanMsg(_Msg):
+    """The slow policy's newest chunk for one arm: where its actions take the TCP."""
+
+    type: Literal["plan"] = "plan"
+    arm: str
+    index: Annotated[int, Field(ge=0)]
+    """Plans so far; a new index starts a new executed path in the page."""
+    points_xr: list[Vec3]
+    """TCP positions of the chunk's actions, in WebXR ``local-floor`` (m); the first is one
+    step from the TCP at the observation the chunk was sampled from."""
+    skipped: Annotated[int, Field(ge=0)] = 0
+    """Its first actions already past when it arrived (latency matching): the arm goes on
+    from ``points_xr[skipped]``."""
+    age_ms: Annotated[float, Field(ge=0)]
+    """How long ago the plan was installed when this message left the server."""
+    rate_hz: Annotated[float, Field(ge=0)]
+    """Plans per second over the last few (the slow policy's rate)."""
 
 
 class TwinBodyMsg(_Msg):
@@ -369,11 +392,11 @@ class ErrorMsg(_Msg):
 
 
 Downlink = Annotated[
-    Welcome | SceneMsg | StateMsg | Pong | Event | ErrorMsg, Field(discriminator="type")
+    Welcome | SceneMsg | StateMsg | PlanMsg | Pong | Event | ErrorMsg, Field(discriminator="type")
 ]
-downlink_adapter: TypeAdapter[Welcome | SceneMsg | StateMsg | Pong | Event | ErrorMsg] = (
-    TypeAdapter(Downlink)
-)
+downlink_adapter: TypeAdapter[
+    Welcome | SceneMsg | StateMsg | PlanMsg | Pong | Event | ErrorMsg
+] = TypeAdapter(Downlink)
 
 
 def to_json(msg: _Msg) -> str:

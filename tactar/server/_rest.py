@@ -146,7 +146,7 @@ def api_state(core: ServerCore) -> ApiState:
                 gripper_width_m=float(st.gripper_width_m),
                 gripper_force_n=float(st.gripper_force_n), engaged=a.status.engaged,
                 holding=bool(st.holding), fault=a.status.fault, joints=joints,
-                tcp_force_n=st.tcp_force_n)
+                tcp_force_n=st.tcp_force_n, driver=core.driver(arm))
     control = core.control
     fault = ""
     if control.stalled:

@@ -100,6 +100,12 @@ class ServeSettings(_Strict):
                       description="seed of the sim task (object placement, perturbations)")
     variation: Literal["none", "before-contact", "after-contact"] = Field(
         default="none", description="the sim task's test-time perturbation")
+    policy: Path | None = Field(
+        default=None, description="a trained policy (RUN folder or its policy.pt) that drives "
+        "the arms; the operator takes an arm over by squeezing its grip")
+    policy_max_force_n: float | None = Field(
+        default=60.0, gt=0.0, le=1000.0,
+        description="the policy stops and the arms hold above this TCP contact force (N)")
     sim_tactile: bool = Field(default=True, description="simulated tactile pads (sim only)")
     sim_cameras: bool = Field(default=True, description="simulated wrist cameras (sim only)")
     web_dir: Path | None = Field(

@@ -248,6 +248,8 @@ class Uplink:
         if action == "toggle_episode":
             recording = core.rig.recorder.status().get("state") == "recording"
             core.episodes("stop_episode" if recording else "start_episode")
+        elif action == "discard_episode" and core.policy is not None:
+            core.policy.toggle("the operator pressed B")  # with a policy: stop / resume
         elif action == "discard_episode":
             core.episodes("discard_episode")
         elif action == "reset_tactile":

@@ -70,6 +70,9 @@ class _ArmChannel:
         self.grip_was_pressed = True  # a grip held when a client connects does not engage
         self.last_frame_ns: int | None = None
         self.last_width_m: float | None = None
+        self.pickup_width_m: float | None = None
+        """Gripper width the trigger must reach before it drives the gripper (a takeover
+        from a policy: the fingers keep what they hold until the operator's trigger agrees)."""
 
 
 class Teleoperator:
@@ -97,6 +100,9 @@ class Teleoperator:
         self._arms = {a: _ArmChannel(a, settings.hand_for_arm(a, names), settings) for a in names}
         self._last_uplink_ns: int | None = None
         self._prev_buttons: dict[str, frozenset[str]] = {"left": frozenset(), "right": frozenset()}
+        self.shared = False
+        """Another driver (a policy) commands the arms while their clutch is released: the
+        trigger drives a gripper only while its clutch is engaged, from where it is."""
 
     @property
     def arm_names(self) -> tuple[str, ...]:
@@ -137,10 +143,16 @@ class Teleoperator:
                 ch.status.engaged = False
                 self.robot.hold(ch.arm)
         elif rising and not ch.clutch.engaged:
-            T_tcp0 = self.robot.get_state(ch.arm).T_world_tcp
+            if self.shared:  # taking the arm from another driver: it yields from its next
+                ch.status = ArmStatus(engaged=True)  # step, and the robot's reference becomes
+                self.robot.hold(ch.arm)  # the measured pose (its last target led it)
+            state = self.robot.get_state(ch.arm)
+            T_tcp0 = state.T_world_tcp
             ch.clutch.engage(hand.T_world_ctrl, T_tcp0)
             ch.safety.reset(T_tcp0)
             ch.status = ArmStatus(engaged=True)
+            if self.shared:
+                ch.pickup_width_m = float(state.gripper_width_m)
         elif ch.clutch.engaged:
             dt_s = 0.0 if ch.last_frame_ns is None else (now_ns - ch.last_frame_ns) * 1e-9
             result = ch.safety.filter(ch.clutch.target(hand.T_world_ctrl), dt_s)
@@ -149,10 +161,15 @@ class Teleoperator:
             elif self.robot.set_tcp_target(ch.arm, result.command) is None:
                 self._stop(ch, "the robot rejected the target; press grip again")
         ch.last_frame_ns = now_ns
-        self._gripper(ch, hand)
+        if not self.shared or ch.clutch.engaged:
+            self._gripper(ch, hand)
 
     def _gripper(self, ch: _ArmChannel, hand: HandSample) -> None:
         width = ch.cfg.gripper_max_width_m * (1.0 - min(max(hand.trigger, 0.0), 1.0))
+        if ch.pickup_width_m is not None:
+            if abs(width - ch.pickup_width_m) > max(self.settings.gripper_deadband_m, 0.005):
+                return  # not yet where the fingers are
+            ch.pickup_width_m = None
         if ch.last_width_m is not None and abs(width - ch.last_width_m) <= (
             self.settings.gripper_deadband_m
         ):

@@ -38,9 +38,12 @@ DOWNLINK = [
               cameras=[p.CameraInfo(name="wrist", rate_hz=15.0, jpeg_quality=60)],
               state_hz=60.0, T_xr_world=POSE),
     p.StateMsg(t_server_ns=10**18, arms={"main": p.ArmStateMsg(
-        T_xr_tcp=POSE, gripper_width_m=0.05, gripper_force_n=3.0, engaged=True, holding=False)},
+        T_xr_tcp=POSE, gripper_width_m=0.05, gripper_force_n=3.0, engaged=True, holding=False,
+        driver="teleop")},
         recording=p.RecordingStatus(state="recording", episode=2, elapsed_s=1.5, saved=2),
         controller_id=3, echo=p.Echo(seq=7, t_client_ms=123.5, held_ms=2.0)),
+    p.PlanMsg(arm="main", index=4, points_xr=[(0.1, 1.0, -0.4), (0.11, 1.0, -0.41)],
+              age_ms=12.5, rate_hz=1.0),
     p.Pong(t_client_ms=9.0, t_server_ns=5),
     p.Event(name="control", detail={"controller_id": None}),
     p.ErrorMsg(code="invalid_value", message="NaN", seq=4),
@@ -101,7 +104,7 @@ def test_jpeg_frame_round_trip_and_bad_frames() -> None:
 def test_docs_list_every_message_type_and_error_code() -> None:
     doc = (Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
     assert f"Schema version: **{p.SCHEMA_VERSION}**" in doc
-    for t in (*p.UPLINK_TYPES, "welcome", "scene", "state", "pong", "event", "error"):
+    for t in (*p.UPLINK_TYPES, "welcome", "scene", "state", "plan", "pong", "event", "error"):
         assert f"`{t}`" in doc, t
     for code in p.ErrorMsg.model_fields["code"].annotation.__args__:
         assert re.search(rf"\| `{code}` \|", doc), code

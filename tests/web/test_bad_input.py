@@ -65,7 +65,7 @@ BINARY_JS = """(kind) => {
     const buf = new ArrayBuffer(32 + 4 + 2 * 28 + 4 + (kind === "twin-truncated" ? 0 : 4));
     const dv = new DataView(buf);
     "TACT".split("").forEach((ch, i) => dv.setUint8(i, ch.charCodeAt(0)));
-    dv.setUint8(4, 3); dv.setUint8(5, 2); dv.setUint16(6, 4, true); dv.setUint32(28, 2, true);
+    dv.setUint8(4, 3); dv.setUint8(5, 3); dv.setUint16(6, 4, true); dv.setUint32(28, 2, true);
     new Uint8Array(buf, 32, 4).set(new TextEncoder().encode("twin"));
     const f = new Float32Array(buf, 36, 14);
     f[6] = 1; f[13] = 1;
@@ -82,7 +82,7 @@ BINARY_JS = """(kind) => {
   const magic = kind === "magic" ? "XXXX" : "TACT";
   for (let i = 0; i < 4; i++) dv.setUint8(i, magic.charCodeAt(i));
   dv.setUint8(4, kind === "kind" ? 9 : 1);
-  dv.setUint8(5, kind === "schema" ? 7 : 2);
+  dv.setUint8(5, kind === "schema" ? 7 : 3);
   dv.setUint16(6, name.length, true);
   dv.setUint32(28, n, true);
   new Uint8Array(buf, 32, name.length).set(name);
@@ -115,7 +115,7 @@ def test_bad_messages_are_dropped_with_a_warning(page, live_server):
     assert page.is_visible("#hud-warnings li")
     frames_later(page, 10)
     # the page kept its rig and its role, and nothing non-finite reached the scene
-    assert page.evaluate("tactar.welcome().schema") == 2
+    assert page.evaluate("tactar.welcome().schema") == 3
     assert page.evaluate("tactar.connection().role") == "control"
     assert all(math.isfinite(v) for v in page.evaluate("tactar.tcpWorld('main')"))
     assert page.evaluate("tactar.arrowCount()") == 126

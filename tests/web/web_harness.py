@@ -213,9 +213,10 @@ def sim_available() -> str | None:
 class LiveServer:
     """The real server on a loopback port; ``restart()`` brings it back on the same port."""
 
-    def __init__(self, tmp: Path, *, rig_factory=make_rig, port: int = 0) -> None:
+    def __init__(self, tmp: Path, *, rig_factory=make_rig, port: int = 0, **settings) -> None:
         self.tmp = tmp
         self.rig_factory = rig_factory
+        self.overrides = settings
         self.calibration_dir = tmp / "calibration"
         self.port = port
         self.thread = None
@@ -224,10 +225,10 @@ class LiveServer:
     def settings(self):
         return ServeSettings(host="127.0.0.1", port=self.port, tls=False, token=TOKEN,
                              calibration_dir=self.calibration_dir, config_dir=self.tmp / "cfg",
-                             web_dir=WEB, log_level="warning")
+                             web_dir=WEB, log_level="warning", **self.overrides)
 
     def start(self) -> LiveServer:
-        self.rig = self.rig_factory()
+        self.rig = self.rig_factory(self.settings()) if self.overrides else self.rig_factory()
         self.thread = ServerThread(self.settings(), rig=self.rig).start()
         self.port = self.thread.port
         return self

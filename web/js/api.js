@@ -33,6 +33,8 @@ export function installApi(app, xrDevice) {
     /** A twin body's origin in local-floor as drawn, or null. */
     twinBodyWorld: (name) => v.twin.bodyWorldPosition(name),
     twinFrames: () => v.twin.frames,
+    /** With `tactar serve --policy`: arm -> {index, planPoints, executed, rateHz, first}. */
+    plans: () => v.plans.status(),
     /** Desktop camera: {aimed, inView, span} for the robot and the task, or null. */
     framing: () => v.framing(),
     haptics: () => {

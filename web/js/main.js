@@ -122,6 +122,9 @@ class App {
         }
         this._applyTwinMode();
         break;
+      case "plan":
+        this.viewer.plans.onPlan(m, performance.now());
+        break;
       case "state":
         this.pendingState = m;
         if (this.conn) this.conn.noteEcho(m.echo, performance.now());
@@ -163,6 +166,9 @@ class App {
           this.hadControl = false; // handed over on purpose: do not take it back on reconnect
           this._setRole("watch", d.controller_id === null ? "control released" : `client ${d.controller_id} took control`);
         }
+        break;
+      case "policy":
+        this.hud.condition("policy", !!d.stopped, `policy stopped: ${String(d.stopped).slice(0, 80)}`);
         break;
       case "recording":
         break; // the next `state` carries it too
@@ -211,6 +217,9 @@ class App {
           a.fault ? `${name}: ${a.holding ? "safety hold" : "stopped"} - ${a.fault}` : "");
       }
       this.engaged = engaged;
+      this.viewer.plans.onState(arms);
+      const policy = this.calibration.active ? null : this.viewer.plans.hudText(arms, performance.now());
+      if (policy !== null) this.hud.set("mode", policy);
       this.hud.set("clutch", this._clutchText(arms));
       const r = st.recording;
       this.hud.set("recording", r.state);

@@ -1,10 +1,10 @@
-// Wire protocol, schema 2 (docs/protocol.md is the single source of truth).
+// Wire protocol, schema 3 (docs/protocol.md is the single source of truth).
 //
 // Decoding never throws: every decoder returns either a message or a `Bad` with a reason
 // the HUD shows. Messages with an unknown schema, missing fields, wrong types or
 // non-finite numbers are dropped whole.
 
-export const SCHEMA = 2;
+export const SCHEMA = 3;
 export const CLIENT_NAME = "tactar-web/0.1";
 
 export const KIND_ARROWS = 1;
@@ -114,6 +114,7 @@ function checkState(m) {
     if (!isBool(a.engaged) || !isBool(a.holding)) return `arm ${name}: engaged/holding missing`;
     if (a.fault !== undefined && !isStr(a.fault)) return `arm ${name}: bad fault`;
     if (a.tcp_force_n !== undefined && !isNum(a.tcp_force_n)) return `arm ${name}: bad tcp_force_n`;
+    if (a.driver !== undefined && !DRIVERS.has(a.driver)) return `arm ${name}: bad driver`;
   }
   const r = m.recording;
   if (!isObj(r) || !isStr(r.state) || !isInt(r.episode)) return "recording missing";
@@ -131,6 +132,17 @@ function checkState(m) {
   return null;
 }
 
+const DRIVERS = new Set(["teleop", "policy", "hold"]);
+const MAX_PLAN_POINTS = 1024;
+
+function checkPlan(m) {
+  if (!isStr(m.arm) || !isInt(m.index)) return "plan without arm or index";
+  if (!Array.isArray(m.points_xr) || m.points_xr.length > MAX_PLAN_POINTS) return "bad plan points";
+  for (const p of m.points_xr) if (!finiteArray(p, 3)) return "plan point not 3 finite numbers";
+  if (!isNum(m.age_ms) || !isNum(m.rate_hz)) return "plan without age_ms or rate_hz";
+  return null;
+}
+
 function checkEvent(m) {
   if (!isStr(m.name)) return "event without a name";
   if (m.detail !== undefined && !isObj(m.detail)) return "event detail not an object";
@@ -145,6 +157,7 @@ const CHECKS = {
   welcome: checkWelcome,
   scene: checkScene,
   state: checkState,
+  plan: checkPlan,
   pong: (m) => (isNum(m.t_client_ms) ? null : "pong without t_client_ms"),
   event: checkEvent,
   error: (m) => (isStr(m.code) ? null : "error without a code"),

@@ -15,6 +15,7 @@
 import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 import { ArrowField } from "./arrows.js";
+import { PolicyPlans } from "./plan.js";
 import { Twin } from "./twin.js";
 
 export const TCP_SPHERE_RADIUS_M = 0.01;
@@ -183,6 +184,7 @@ export class Viewer {
     this.armsRoot.name = "armsRoot";
     this.armsRoot.matrixAutoUpdate = false;
     scene.add(this.armsRoot);
+    this.plans = new PolicyPlans(this.armsRoot);
 
     /** @type {Map<string, ArmView>} */
     this.arms = new Map();

@@ -1,0 +1,375 @@
+"""A trained policy on the live rig (``tactar serve --policy RUN``).
+
+The fast loop (its own thread, at the policy's rate) observes, steps the fast policy and
+commands the arms through the same robot the teleoperation drives (recorded with
+``source: policy``); the slow policy samples the next chunk on a planner thread, so the fast
+loop never waits for it: a chunk that arrives late has its past actions skipped (latency
+matching). An operator who squeezes the grip of the controller driving an arm takes that arm
+over at once (the clutch latches on its pose); releasing hands it back to the policy, which
+re-plans from the current observation. Any doubt (a non-finite action, a contact force over
+the limit, a missing observation) holds the arms and says so.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import logging
+import math
+import queue
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tactar.errors import ConfigError, InputError
+from tactar.geometry import Transform
+from tactar.policy import Plan, PolicyRunner, RDPPolicy, RunnerConfig
+from tactar.robot import GripperCommand, Robot
+from tactar.schema import stream_name, transform_of
+from tactar.tactile import MarkerFrame
+
+if TYPE_CHECKING:
+    from tactar.server._core import ServerCore
+    from tactar.server._rig import Rig
+
+log = logging.getLogger("tactar.server")
+
+Driver = Literal["teleop", "policy", "hold"]
+SWITCH_INTERVAL_S = 0.001
+"""Python's thread switch interval while a policy runs: a thread waiting for the
+interpreter lock waits this long at most (the default is 5 ms)."""
+
+
+class RigReadings:
+    """What the policy observes besides the arms, from the live rig: the newest marker flow
+    of every tracked pad (under its recorded name) and a simulated task's object poses
+    (taken on the simulation thread)."""
+
+    def __init__(self, rig: Rig, *, object_hz: float = 60.0) -> None:
+        self._flow: dict[str, NDArray[np.float64]] = {}
+        self._objects: dict[str, Transform] = {}
+        self.sensors: set[str] = set()
+        for feed in rig.feeds:
+            if hasattr(feed, "add_frame_callback"):
+                name = stream_name(feed.name)
+                self.sensors.add(name)
+                feed.add_frame_callback(functools.partial(self._on_frame, name))
+        self.objects: tuple[str, ...] = ()
+        task, robot = rig.task, rig.robot
+        if task is not None and hasattr(robot, "add_tick_callback"):
+            self.objects = tuple(task.objects)
+            period_ns = round(1e9 / object_hz)
+            due = {"t": 0}
+
+            def on_tick(sim: Any) -> None:
+                if sim.time_ns >= due["t"]:
+                    due["t"] = sim.time_ns + period_ns
+                    self._objects = task.object_poses()
+
+            robot.add_tick_callback(on_tick)
+
+    def _on_frame(self, name: str, frame: MarkerFrame) -> None:
+        self._flow[name] = frame.flow_px
+
+    def marker_flow(self, sensor: str) -> NDArray[np.floating] | None:
+        return self._flow.get(sensor)
+
+    def camera_rgb(self, camera: str) -> NDArray[np.uint8] | None:
+        return None
+
+    def object_pose(self, name: str) -> Transform | None:
+        return self._objects.get(name)
+
+
+@dataclass
+class LivePolicyStats:
+    steps: int = 0
+    plans: int = 0
+    rejected_targets: int = 0
+    interventions: int = 0
+    plan_ms: deque[float] = field(default_factory=lambda: deque(maxlen=256))
+    period_error_ms: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+    """|actual - nominal| step period of the fast loop (its jitter)."""
+    planning_steps: deque[bool] = field(default_factory=lambda: deque(maxlen=4096))
+    """Whether the slow policy was planning during that step."""
+    plan_times_s: deque[float] = field(default_factory=lambda: deque(maxlen=16))
+
+    def jitter_p99_ms(self, *, while_planning: bool | None = None) -> float:
+        pairs = [e for e, p in zip(self.period_error_ms, self.planning_steps, strict=False)
+                 if while_planning is None or p == while_planning]
+        return float(np.percentile(pairs, 99)) if pairs else math.nan
+
+    def plan_rate_hz(self) -> float:
+        t = list(self.plan_times_s)
+        return (len(t) - 1) / (t[-1] - t[0]) if len(t) >= 2 and t[-1] > t[0] else 0.0
+
+
+@dataclass(frozen=True)
+class PlanView:
+    """A new plan of one arm, as the downlink sends it."""
+
+    arm: str
+    index: int
+    t_ns: int
+    """Monotonic time the plan was installed."""
+    positions_world: NDArray[np.float32]
+    """(T, 3) TCP positions of its actions, robot world frame: the first is one step from
+    where the TCP was at the observation it was sampled from."""
+    skipped: int = 0
+    """Actions already past when it arrived (latency matching): execution starts there."""
+
+
+class LivePolicy:
+    """Drives the arms of a live server with a trained policy (see the module docstring)."""
+
+    def __init__(self, core: ServerCore, checkpoint: Path, *,
+                 max_contact_force_n: float | None = 60.0) -> None:
+        run = Path(checkpoint)
+        path = run / "policy.pt" if run.is_dir() else run
+        if not path.is_file():
+            raise ConfigError(f"--policy {checkpoint}: no policy.pt there (tactar train "
+                              "writes RUN/policy.pt)")
+        try:
+            self.policy = RDPPolicy.load(path)
+        except Exception as exc:  # a damaged or foreign file
+            raise ConfigError(f"--policy {path}: cannot load it ({exc})") from exc
+        self.core = core
+        f = self.policy.features
+        missing = [a for a in f.arms if a not in core.robot.arm_names]
+        if missing:
+            raise ConfigError(f"--policy {path}: it drives arm(s) {', '.join(missing)}; the rig "
+                              f"has {', '.join(core.robot.arm_names)}")
+        self.readings = RigReadings(core.rig)
+        lacking = [s for s in f.sensors if s not in self.readings.sensors]
+        lacking += [f"object {o}" for o in f.objects if o not in self.readings.objects]
+        lacking += [f"camera {c}" for c in f.cameras]
+        if lacking:
+            raise ConfigError(f"--policy {path}: it observes {', '.join(lacking)}, which this "
+                              "rig does not provide (simulated tasks give their object poses; "
+                              "live camera observations are not supported yet)")
+        robot: Robot = core.robot
+        with_source = getattr(robot, "with_source", None)
+        self.robot: Robot = with_source("policy") if with_source is not None else robot
+        self.runner = PolicyRunner(self.policy, self.robot, self.readings,
+                                   RunnerConfig(max_contact_force_n=max_contact_force_n))
+        self.arms = tuple(f.arms)
+        self.rate_hz = float(f.rate_hz)
+        self.stats = LivePolicyStats()
+        self.stopped: str | None = None
+        """Why the policy stopped (the arms hold until the operator takes over), or None."""
+        self._taken: dict[str, bool] = dict.fromkeys(self.arms, False)
+        self._requests: queue.Queue[tuple[list[Any], int] | None] = queue.Queue(maxsize=1)
+        self._results: queue.Queue[
+            tuple[Plan, dict[str, NDArray[np.float32]], int, float] | BaseException
+        ] = queue.Queue()
+        self._pending = False
+        self._have_chunk = False
+        self._executed = 0
+        self._step = 0
+        self._plan_index = 0
+        self._held = False
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    # ---------------------------------------------------------------- lifetime
+
+    def start(self) -> None:
+        import torch
+
+        torch.set_num_threads(1)  # the planner on one core, the fast loop keeps the other
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
+        self.policy.reset()
+        for name, target in (("tactar-policy", self._fast_loop),
+                             ("tactar-planner", self._planner)):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def close(self) -> None:
+        self._stop.set()
+        with contextlib.suppress(queue.Full):
+            self._requests.put_nowait(None)
+        for t in self._threads:
+            t.join(timeout=5.0)
+        self._threads = []
+
+    def driver(self, arm: str) -> Driver:
+        """Who drives ``arm`` now."""
+        if self.core.teleop.status(arm).engaged:
+            return "teleop"
+        if arm not in self._taken or self.stopped is not None or not self._have_chunk:
+            return "hold"
+        return "policy"
+
+    def toggle(self, reason: str) -> None:
+        """Button B: stop the policy (the arms hold), or resume a stopped one (it re-plans
+        from the current observation)."""
+        if self.stopped is None:
+            self.stop(reason)
+            return
+        log.warning("policy resumed (%s)", reason)
+        self.stopped = None
+        self._have_chunk = False
+        self._held = False
+        self.core.downlink.event("policy", {"stopped": ""})
+
+    def stop(self, reason: str) -> None:
+        """Stop acting and hold (button B, a safety stop); the operator can still take over."""
+        if self.stopped is None:
+            self.stopped = reason
+            log.warning("policy stopped: %s", reason)
+            for arm in self.arms:
+                if not self.core.teleop.status(arm).engaged:
+                    self.robot.hold(arm)
+            self.core.downlink.event("policy", {"stopped": reason[:200]})
+
+    # --------------------------------------------------------------- fast loop
+
+    def _fast_loop(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_t = time.perf_counter()
+        last_t: float | None = None
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            if now < next_t:
+                time.sleep(next_t - now)
+                continue
+            if last_t is not None:
+                self.stats.period_error_ms.append(abs(now - last_t - period) * 1e3)
+                self.stats.planning_steps.append(self._pending)
+            last_t = now
+            next_t += period
+            if next_t < now - period:  # far behind (a stall): do not catch up in a burst
+                next_t = now + period
+            try:
+                self._step_once()
+            except Exception as exc:  # whatever it was, the arms hold
+                log.exception("policy step failed")
+                try:
+                    self.stop(f"{type(exc).__name__}: {exc}")
+                except Exception:
+                    log.exception("policy stop failed")
+
+    def _step_once(self) -> None:
+        self._step += 1
+        engaged = {arm: self.core.teleop.status(arm).engaged for arm in self.arms}
+        for arm, now in engaged.items():
+            if now != self._taken[arm]:
+                self._taken[arm] = now
+                self._intervention(arm, started=now)
+        if self.stopped is not None:
+            return
+        states = {arm: self.robot.get_state(arm) for arm in self.arms}
+        limit = self.runner.config.max_contact_force_n
+        for arm, st in states.items():
+            if limit is not None and st.tcp_force_n > limit:
+                self.stop(f"{arm}: contact force {st.tcp_force_n:.1f} N > {limit:g} N")
+                return
+        try:
+            obs = self.runner.observation(states)
+        except InputError as exc:  # a sensor not seen yet: wait, holding
+            self._hold_once(str(exc))
+            return
+        self.policy.observe(obs)
+        self._take_result()
+        if not self._have_chunk or self.policy.steps_left == 0:
+            self._request()
+            self._hold_once("waiting for the first plan")
+            return
+        if self._executed >= self.runner.execute_steps:
+            self._request()
+        targets = self.policy.act(obs)  # FloatingPointError -> stop, hold
+        self._held = False
+        for arm, (pose, width) in targets.items():
+            if engaged[arm]:
+                continue  # the operator has it
+            if self.robot.set_tcp_target(arm, transform_of(pose)) is None:
+                self.stats.rejected_targets += 1
+            self.robot.set_gripper(arm, GripperCommand(max(0.0, width),
+                                                       self.runner.config.gripper_max_force_n))
+        self._executed += 1
+        self.stats.steps += 1
+
+    def _hold_once(self, why: str) -> None:
+        if not self._held:
+            self._held = True
+            log.info("policy holds: %s", why)
+            for arm in self.arms:
+                if not self._taken[arm]:
+                    self.robot.hold(arm)
+
+    def _intervention(self, arm: str, *, started: bool) -> None:
+        recorder = getattr(self.core.rig, "recorder", None)
+        name = "intervention_start" if started else "intervention_end"
+        if recorder is not None and hasattr(recorder, "write_event"):
+            recorder.write_event(name, {"arm": arm})
+        self.core.downlink.event(name, {"arm": arm})
+        if started:
+            self.stats.interventions += 1
+            return
+        fault = self.core.teleop.status(arm).fault
+        if fault:  # the link or the tracking ended it, not the operator: hold
+            self.stop(f"{arm}: the takeover ended with {fault}")
+            return
+        self._have_chunk = False  # back to the policy: re-plan from where the operator left
+        self._held = False
+
+    # ----------------------------------------------------------------- planning
+
+    def _request(self) -> None:
+        if self._pending:
+            return
+        try:
+            self._requests.put_nowait((self.policy.window(), self._step))
+            self._pending = True
+        except queue.Full:
+            pass
+
+    def _take_result(self) -> None:
+        try:
+            result = self._results.get_nowait()
+        except queue.Empty:
+            return
+        self._pending = False
+        if isinstance(result, BaseException):
+            raise result
+        plan, preview, asked_at, ms = result
+        if not all(np.all(np.isfinite(v)) for v in preview.values()):
+            raise FloatingPointError("the policy produced a non-finite plan")
+        late = max(0, self._step - asked_at)  # steps already past when it arrives
+        self.policy.install(plan, skip=min(late, self.policy.horizon - 1))
+        self._have_chunk = True
+        self._executed = 0
+        self.stats.plans += 1
+        self.stats.plan_ms.append(ms)
+        self.stats.plan_times_s.append(time.monotonic())
+        self._plan_index += 1
+        self._publish_plan(preview, late)
+
+    def _planner(self) -> None:
+        while not self._stop.is_set():
+            req = self._requests.get()
+            if req is None:
+                return
+            window, asked_at = req
+            t0 = time.perf_counter()
+            try:
+                plan = self.policy.sample(window)
+                preview = self.policy.preview(plan)
+                self._results.put((plan, preview, asked_at, (time.perf_counter() - t0) * 1e3))
+            except BaseException as exc:  # handed to the fast loop, which stops and holds
+                self._results.put(exc)
+
+    def _publish_plan(self, preview: dict[str, NDArray[np.float32]], skipped: int) -> None:
+        now = time.monotonic_ns()
+        for arm, positions in preview.items():
+            view = PlanView(arm=arm, index=self._plan_index, t_ns=now,
+                            positions_world=positions, skipped=skipped)
+            self.core.downlink.publish_plan(view, self.stats.plan_rate_hz())

@@ -1,0 +1,186 @@
+"""`tactar serve --policy RUN`: a policy trained in the test drives the real simulator through
+the real server; the operator takes an arm over with the grip and hands it back."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from tactar.errors import ConfigError
+from tactar.record import load_episode
+from tactar.server import ServerThread, build_rig
+from tests.server.server_doubles import TOKEN, WsClient, hello, make_settings, wait_for, xr_frame
+
+pytest.importorskip("mujoco")
+pytest.importorskip("torch")
+
+
+def arm_state(srv: ServerThread) -> dict:
+    return httpx.get(f"{srv.url}/api/state").json()["arms"]["main"]
+
+
+def tcp(srv: ServerThread) -> np.ndarray:
+    return np.asarray(arm_state(srv)["tcp"]["position"])
+
+
+@pytest.fixture
+def policy_server(tmp_path: Path, trained):
+    # a policy trained for seconds may press the sponge hard: the force stop has its own test
+    settings = make_settings(tmp_path, sim=True, sim_cameras=False, task="wipe",
+                             policy=trained.checkpoint.parent, policy_max_force_n=1000.0)
+    with ServerThread(settings, rig=build_rig(settings)) as srv:
+        yield srv
+
+
+def test_the_policy_drives_the_arm_and_its_plans_reach_the_page(policy_server) -> None:
+    srv = policy_server
+    start = tcp(srv)
+    with WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:  # a watcher: no controller input
+        ws.send(hello(want_control=False))
+        ws.next_json("welcome")
+        plan = ws.next_json("plan", timeout_s=30)
+        state = ws.next_json("state")
+        assert plan["arm"] == "main" and len(plan["points_xr"]) >= 2
+        assert plan["rate_hz"] >= 0 and plan["age_ms"] < 1000
+        # where the arm goes on along the drawn path is at the TCP (WebXR local-floor, as
+        # the page draws both)
+        tcp_xr = np.asarray(state["arms"]["main"]["T_xr_tcp"]["position"])
+        assert np.linalg.norm(np.asarray(plan["points_xr"][plan["skipped"]]) - tcp_xr) < 0.01
+        assert wait_for(lambda: arm_state(srv)["driver"] == "policy")
+        time.sleep(2.0)
+    assert np.linalg.norm(tcp(srv) - start) > 0.005, "the arm moved with no controller input"
+    stats = srv.core.policy.stats
+    assert stats.plans >= 2 and stats.steps > 20
+    # the fast loop kept stepping while the slow policy planned on its own thread
+    assert any(stats.planning_steps), "no fast step ran while a plan was being sampled"
+
+
+def test_grip_takes_the_arm_over_and_release_hands_it_back(policy_server) -> None:
+    srv = policy_server
+    assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=30)
+    with WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        ws.next_json("welcome")
+        ws.send('{"type": "command", "name": "start_episode"}')
+        seq = 0
+        for _ in range(5):  # the controller, grip released: the policy keeps the arm
+            ws.send(xr_frame(seq))
+            seq += 1
+            time.sleep(1 / 60)
+        assert arm_state(srv)["driver"] == "policy"
+        for attempt in range(2):
+            ws.send(xr_frame(seq, grip=True))
+            seq += 1
+            assert wait_for(lambda: arm_state(srv)["driver"] == "teleop")
+            p0 = tcp(srv)
+            for k in range(80):  # hand 3 cm to the left in local-floor: robot +y, then still
+                ws.send(xr_frame(seq, grip=True, dx=-0.03 * min(1.0, k / 30)))
+                seq += 1
+                time.sleep(1 / 60)
+            moved, fault = tcp(srv) - p0, arm_state(srv)["fault"]
+            if attempt == 0 and "no uplink" in fault:
+                # this test's own sender starved past the 200 ms deadman (the server held and
+                # stopped the policy, as it must): B resumes the policy, take it over again
+                ws.send(xr_frame(seq))
+                ws.send(xr_frame(seq + 1, buttons={"secondary": True}))
+                ws.send(xr_frame(seq + 2))
+                seq += 3
+                assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=10)
+                continue
+            break
+        assert moved[1] > 0.02 and fault == "", (moved, arm_state(srv))
+        for _ in range(5):  # release: the policy re-plans from here and drives again
+            ws.send(xr_frame(seq, dx=-0.03))
+            seq += 1
+            time.sleep(1 / 60)
+        assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=5)
+        time.sleep(0.5)
+        ws.send('{"type": "command", "name": "stop_episode"}')
+        assert wait_for(lambda: len(srv.core.rig.recorder.saved) == 1, timeout_s=10)
+    ep = load_episode(srv.core.rig.recorder.saved[0])
+    sources = set(ep.commands["main"].source)
+    assert {"policy", "teleop"} <= sources, sources
+    names = [name for _, name, _ in ep.events]
+    assert "intervention_start" in names and "intervention_end" in names
+    assert names.index("intervention_start") < names.index("intervention_end")
+    # no jump at either hand-over: consecutive accepted targets stay under the jump guard
+    cmd = ep.commands["main"]
+    ok = np.asarray(cmd.accepted, bool) & np.all(np.isfinite(cmd.position_m), axis=1)
+    steps = np.linalg.norm(np.diff(np.asarray(cmd.position_m)[ok], axis=0), axis=1)
+    assert steps.max() < 0.06, steps.max()
+
+
+def test_b_stops_the_policy_the_arm_holds_and_b_resumes_it(policy_server) -> None:
+    srv = policy_server
+    assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=30)
+    with WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        ws.next_json("welcome")
+        ws.send(xr_frame(0))
+        ws.send(xr_frame(1, buttons={"secondary": True}))
+        event = ws.next_json("event", where=lambda m: m["name"] == "policy")
+        assert "B" in event["detail"]["stopped"]
+        assert wait_for(lambda: arm_state(srv)["driver"] == "hold")
+        p0 = tcp(srv)
+        time.sleep(0.5)
+        assert np.linalg.norm(tcp(srv) - p0) < 2e-3
+        ws.send(xr_frame(2))  # B again: the policy resumes from here
+        ws.send(xr_frame(3, buttons={"secondary": True}))
+        assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=10)
+
+
+def test_a_missing_or_foreign_policy_is_one_clear_error(tmp_path: Path, trained) -> None:
+    settings = make_settings(tmp_path, sim=True, sim_cameras=False, policy=tmp_path / "nope")
+    with pytest.raises(ConfigError, match=r"no policy\.pt"):
+        ServerThread(settings, rig=build_rig(settings)).start()
+    settings = make_settings(tmp_path, sim=True, sim_cameras=False, bimanual=True,
+                             policy=trained.checkpoint)
+    with pytest.raises(ConfigError, match="drives arm"):
+        ServerThread(settings, rig=build_rig(settings)).start()
+
+
+@pytest.mark.parametrize("fault", ["nan", "force"])
+def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
+        tmp_path: Path, trained, fault: str) -> None:
+    import torch
+
+    from tactar.policy import load_checkpoint, save_checkpoint
+
+    run = trained.checkpoint.parent
+    limit = 1000.0
+    if fault == "nan":  # a real checkpoint whose fast policy outputs NaN
+        model, meta = load_checkpoint(trained.checkpoint)
+        with torch.no_grad():
+            model.tokenizer.head.bias.fill_(float("nan"))
+        run = tmp_path / "broken"
+        save_checkpoint(run / "policy.pt", model, meta)
+    else:  # the policy presses the sponge into the vase: stop far below what it reaches
+        limit = 2.0
+    settings = make_settings(tmp_path, sim=True, sim_cameras=False, task="wipe", policy=run,
+                             policy_max_force_n=limit)
+    with ServerThread(settings, rig=build_rig(settings)) as srv, \
+            WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        ws.next_json("welcome")
+        event = ws.next_json("event", where=lambda m: m["name"] == "policy", timeout_s=30)
+        why = event["detail"]["stopped"]
+        assert ("non-finite" in why) if fault == "nan" else ("contact force" in why), why
+        assert wait_for(lambda: arm_state(srv)["driver"] == "hold")
+        p0 = tcp(srv)
+        seq = 0
+        ws.send(xr_frame(seq))
+        ws.send(xr_frame(seq + 1, grip=True))
+        seq += 2
+        assert wait_for(lambda: arm_state(srv)["driver"] == "teleop")
+        for k in range(60):  # the operator moves the arm up and away: robot +z
+            up = 1.0 + 0.03 * min(1.0, k / 30)
+            ws.send(xr_frame(seq, grip=True).replace("1.0, -0.3]", f"{up}, -0.3]"))
+            seq += 1
+            time.sleep(1 / 60)
+        assert tcp(srv)[2] - p0[2] > 0.02
+        ws.send(xr_frame(seq))  # released: the stopped policy does not take it back
+        assert wait_for(lambda: arm_state(srv)["driver"] == "hold")
