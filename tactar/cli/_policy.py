@@ -64,6 +64,9 @@ def register(app: typer.Typer) -> None:
         resume_every_s: Annotated[float, typer.Option(
             help="save the run's state this often; run the same command again to resume")
         ] = 60.0,
+        init: Annotated[Path | None, typer.Option(
+            "--init", help="fine-tune this trained policy (RUN) instead of starting afresh, "
+            "e.g. on `tactar export --interventions-only` data")] = None,
         as_json: JsonOpt = False,
     ) -> None:
         """Train a Reactive Diffusion Policy (tokenizer, then latent diffusion) on a zarr export,
@@ -84,7 +87,7 @@ def register(app: typer.Typer) -> None:
                               tokenizer=tokenizer),
             tokenizer_epochs=tokenizer_epochs,
             diffusion_epochs=diffusion_epochs, batch_size=batch_size, val_episodes=val_episodes,
-            seed=seed, device=device, resume_every_s=resume_every_s,
+            seed=seed, device=device, resume_every_s=resume_every_s, init=init,
         )
         r = train_rdp(cfg)
         if os.environ.get("RANK", "0") != "0":

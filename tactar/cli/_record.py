@@ -311,6 +311,11 @@ def register(app: typer.Typer) -> None:
             bool, typer.Option("--skip-bad", help="skip unreadable/incomplete episodes")
         ] = False,
         progress: Annotated[bool, typer.Option("--progress/--no-progress")] = True,
+        interventions_only: Annotated[
+            bool, typer.Option("--interventions-only", help="only the operator's takeovers of "
+                               "a policy (tactar serve --policy), each with --context before it")
+        ] = False,
+        context: Annotated[float, typer.Option(help="seconds kept before each intervention")] = 1.0,
         as_json: JsonOpt = False,
     ) -> None:
         """Export episodes to the diffusion_policy ReplayBuffer layout (zarr format 2)."""
@@ -330,6 +335,8 @@ def register(app: typer.Typer) -> None:
                 overwrite=overwrite,
                 skip_bad=skip_bad,
                 progress=progress,
+                interventions_only=interventions_only,
+                context_s=context,
             ),
         )
         if as_json:

@@ -13,6 +13,7 @@ from tactar.export._zarr import (
     episode_streams,
     export_zarr,
     find_episodes,
+    intervention_spans,
 )
 from tactar.schema import StreamGaps, timeline_ns
 
@@ -25,5 +26,6 @@ __all__ = [
     "episode_streams",
     "export_zarr",
     "find_episodes",
+    "intervention_spans",
     "timeline_ns",
 ]

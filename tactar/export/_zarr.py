@@ -67,6 +67,10 @@ class ExportConfig:
         gap_factor: an interval longer than this many median periods is a gap.
         image_codec: Blosc codec of the image arrays ("lz4": fast, "zstd": ~10 % smaller).
         progress: show a progress bar.
+        interventions_only: export only the operator's corrections of a policy: each span
+            from an ``intervention_start`` event to its ``intervention_end`` (or the episode's
+            end), with ``context_s`` before it, as an episode of its own (HG-DAgger data).
+        context_s: seconds of the policy's run kept before each intervention.
     """
 
     rate_hz: float = 24.0
@@ -80,6 +84,8 @@ class ExportConfig:
     gap_factor: float = 2.5
     image_codec: Literal["lz4", "zstd"] = "lz4"
     progress: bool = True
+    interventions_only: bool = False
+    context_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not 0 < self.rate_hz <= 1000:
@@ -89,6 +95,8 @@ class ExportConfig:
             raise ExportError(f"image size must be at least 8x8, got {h}x{w}")
         if self.align not in ("interp", "nearest"):
             raise ExportError(f"align must be interp or nearest, got {self.align!r}")
+        if not 0.0 <= self.context_s <= 60.0:
+            raise ExportError(f"context must be in [0, 60] s, got {self.context_s}")
 
 
 @dataclass(frozen=True)
@@ -610,6 +618,13 @@ def export_zarr(
                 continue
             if cfg.labels is not None and ep.label not in cfg.labels:
                 continue
+            if cfg.interventions_only:
+                for span in intervention_spans(ep, context_s=cfg.context_s):
+                    rep = _export_one(ep, required, cfg, zout, span=span)
+                    if rep.steps > 0:
+                        report.episodes.append(rep)
+                        report.recorded_s += rep.duration_s
+                continue
             rep = _export_one(ep, required, cfg, zout)
             if rep.steps == 0:
                 skip(p, rep.note)
@@ -620,6 +635,8 @@ def export_zarr(
             raise ExportError(
                 "no episode was exported"
                 + (f" (labels {list(cfg.labels)} matched none)" if cfg.labels else "")
+                + (" (no interventions: take an arm over from `tactar serve --policy` with "
+                   "the grip)" if cfg.interventions_only else "")
             )
         report.keys = dict(zout.shapes)
         zout.finish(_attrs(report, cfg))
@@ -632,13 +649,32 @@ def export_zarr(
     return report
 
 
+def intervention_spans(ep: Episode, *, context_s: float = 1.0) -> list[tuple[int, int]]:
+    """(start, end) ns of each operator takeover of a policy in ``ep``, ``context_s``
+    earlier at the start; a takeover the episode ends in runs to its end."""
+    first, last = ep.time_range_ns()
+    spans, open_at = [], None
+    for t, name, _ in ep.events:
+        if name == "intervention_start" and open_at is None:
+            open_at = t
+        elif name == "intervention_end" and open_at is not None:
+            spans.append((open_at, t))
+            open_at = None
+    if open_at is not None:
+        spans.append((open_at, last))
+    ctx = round(context_s * 1e9)
+    return [(max(first, a - ctx), b) for a, b in spans if b > a]
+
+
 def _export_one(ep: Episode, streams: set[TopicName], cfg: ExportConfig,
-                zout: _ZarrOut) -> EpisodeReport:
+                zout: _ZarrOut, *, span: tuple[int, int] | None = None) -> EpisodeReport:
     pcas = _pcas(streams, ep, cfg)
     for sensor, pca in pcas.items():
         zout.pcas.setdefault(sensor, pca)
     res = _EpisodeArrays(ep, streams, cfg, pcas)
     a, b, trimmed = res.window()
+    if span is not None:  # one intervention (with its context) of the episode
+        a, b = max(a, span[0]), min(b, span[1])
     q = timeline_ns(a, b, cfg.rate_hz)
     base: dict[str, Any] = dict(source=str(ep.path), task=ep.task, label=ep.label,
                                 salvaged=not ep.complete)

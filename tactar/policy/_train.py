@@ -33,8 +33,16 @@ from tactar.policy._data import (
     raw_windows,
 )
 from tactar.policy._dist import Dist, init_dist
-from tactar.policy._policy import ModelConfig, PolicyMeta, RDPModel, build_model, save_checkpoint
+from tactar.policy._policy import (
+    ModelConfig,
+    PolicyMeta,
+    RDPModel,
+    build_model,
+    load_checkpoint,
+    save_checkpoint,
+)
 from tactar.policy._tokenizer import AsymmetricTokenizer
+from tactar.schema import Key, dataset_key
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,10 @@ class TrainConfig:
             interrupted run started again with the same settings and folder goes on from it).
         device: torch device ("cpu", "cuda").
         progress: show progress bars.
+        init: fine-tune this trained policy (a RUN folder or its policy.pt) on ``dataset``
+            instead of starting from random weights: its networks, window, normalisers and
+            tactile PCA are kept (the dataset must have its keys), e.g. on the operator's
+            corrections (``tactar export --interventions-only``).
     """
 
     dataset: Path
@@ -80,6 +92,7 @@ class TrainConfig:
     device: str = "cpu"
     progress: bool = True
     resume_every_s: float = 60.0
+    init: Path | None = None
 
     def __post_init__(self) -> None:
         for name in ("tokenizer_epochs", "diffusion_epochs"):
@@ -174,22 +187,36 @@ def train_rdp(config: TrainConfig) -> TrainResult:
         dist.close()
 
 
+def _load_init(path: Path, keys: set[str]) -> tuple[RDPModel, PolicyMeta]:
+    """The policy to fine-tune; the dataset must have every key it observes and acts on."""
+    model, meta = load_checkpoint(path)
+    f = meta.features
+    needed = {*f.proprio, *f.feedback, *f.cameras,
+              *(dataset_key(Key.ROBOT_TCP_POSE, a) for a in f.arms)}
+    missing = sorted(needed - keys)
+    if missing:
+        raise ConfigError(f"--init {path}: the dataset lacks {', '.join(missing)}, which the "
+                          "policy observes (export it from the same rig)")
+    return model, meta
+
+
 def _train(config: TrainConfig, dist: Dist) -> TrainResult:
     t0 = time.perf_counter()
     device = dist.device
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
     replay = load_replay(config.dataset, image_hw=config.model.image_hw)
-    features = choose_features(set(replay.data), rate_hz=replay.rate_hz,
-                               feedback=config.feedback, cameras=config.cameras,
-                               objects=config.objects)
+    init = _load_init(config.init, set(replay.data)) if config.init is not None else None
+    features = init[1].features if init else choose_features(
+        set(replay.data), rate_hz=replay.rate_hz, feedback=config.feedback,
+        cameras=config.cameras, objects=config.objects)
     missing_pca = [s for s in features.sensors if s not in replay.pcas]
     if missing_pca:
         raise InputError(
             f"{config.dataset}: no meta/pca for {', '.join(missing_pca)}; re-export it with "
             "this tactar version so the policy can embed live marker flow the same way"
         )
-    window = config.window.resolved(bool(features.cameras))
+    window = init[1].window if init else config.window.resolved(bool(features.cameras))
     windows = raw_windows(replay, features, window)
     _check_finite(windows, config.dataset)
     n_val_eps = min(config.val_episodes, replay.episodes - 1)
@@ -212,8 +239,16 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
                   "val_episodes": [int(e) for e in val_eps], "seed": config.seed,
                   "processes": dist.world},
     )
+    if init is not None:  # the policy's own networks and normalisation, tuned further
+        init_meta = init[1]
+        meta.model, meta.proprio_norm = init_meta.model, init_meta.proprio_norm
+        meta.action_norm, meta.feedback_norm = init_meta.action_norm, init_meta.feedback_norm
+        meta.pcas = init_meta.pcas
+        meta.training["init"] = str(config.init)
     train_n, val_n = _normalised(train_w, meta), _normalised(val_w, meta)
     model = build_model(meta).to(device)
+    if init is not None:
+        model.load_state_dict(init[0].state_dict())
     out = Path(config.out_dir)
     if dist.main:
         out.mkdir(parents=True, exist_ok=True)

@@ -13,6 +13,7 @@ from typing import Any
 from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import ValidationError
 
 from tactar.geometry import Transform
@@ -20,6 +21,9 @@ from tactar.preview._scene import ArmView, base_scene
 from tactar.preview._twin import TwinView
 from tactar.robot import TwinPoses
 from tactar.server import protocol as p
+
+PLAN_RGB = (56, 198, 244)
+EXECUTED_RGB = (255, 161, 61)
 
 log = logging.getLogger("tactar.preview")
 
@@ -43,6 +47,11 @@ class LivePreview:
         self.T_world_xr = Transform()
         self.images: dict[str, Any] = {}
         self.states = 0
+        self.plans: dict[str, int] = {}
+        """Arm -> index of the newest policy plan drawn (``tactar serve --policy``)."""
+        self.plan_world: dict[str, NDArray[np.float64]] = {}
+        """Arm -> (T, 3) the newest plan's TCP positions, robot world frame."""
+        self._executed: dict[str, list[NDArray[np.float64]]] = {}
         self.twin: TwinView | None = None
         self._ws: Any = None
         self._stop = threading.Event()
@@ -126,7 +135,10 @@ class LivePreview:
             self.states += 1
             for name, st in msg.arms.items():
                 if name in self.arms:
-                    self.arms[name].set_tcp(self.T_world_xr @ p.pose_from_wire(st.T_xr_tcp))
+                    T = self.T_world_xr @ p.pose_from_wire(st.T_xr_tcp)
+                    self.arms[name].set_tcp(T)
+                    if st.driver == "policy" and name in self._executed:
+                        self._extend_executed(name, T.position)
             rec = msg.recording
             self.status.content = (
                 f"recording: **{rec.state}** (saved {rec.saved}, {rec.elapsed_s:.1f} s)"
@@ -139,9 +151,39 @@ class LivePreview:
                     log.warning("the server's scene is unreadable (%s); no twin", exc)
                     return
                 self.twin.frame_camera()
+        elif isinstance(msg, p.PlanMsg):
+            self._draw_plan(msg)
         elif isinstance(msg, p.Event) and msg.name == "calibration":
             wire = p.WirePose.model_validate(msg.detail["T_xr_world"])
             self.T_world_xr = p.pose_from_wire(wire).inverse()
+
+    def _draw_plan(self, msg: p.PlanMsg) -> None:
+        """The policy's new chunk as a path (cyan) from where its execution goes on; the
+        TCP's path since the plan in orange, as in the page."""
+        pts = self.T_world_xr.apply(np.asarray(msg.points_xr, np.float64))
+        self.plan_world[msg.arm] = pts
+        if len(pts) >= 2:
+            self.server.scene.add_line_segments(
+                f"/plan/{msg.arm}/chunk", np.stack([pts[:-1], pts[1:]], axis=1),
+                colors=PLAN_RGB, thickness=0.002)
+        if self.plans.get(msg.arm) != msg.index:
+            self._executed[msg.arm] = []
+        self.plans[msg.arm] = msg.index
+
+    def executed(self, arm: str) -> NDArray[np.float64]:
+        """(K, 3) the TCP's path (robot world frame) since the newest plan of ``arm``."""
+        return np.asarray(self._executed.get(arm, []), np.float64).reshape(-1, 3)
+
+    def _extend_executed(self, arm: str, position: NDArray[np.float64]) -> None:
+        path = self._executed[arm]
+        if path and float(np.linalg.norm(path[-1] - position)) < 1e-3:
+            return
+        path.append(np.array(position, np.float64))
+        if len(path) >= 2:
+            pts = np.asarray(path[-256:])
+            self.server.scene.add_line_segments(
+                f"/plan/{arm}/executed", np.stack([pts[:-1], pts[1:]], axis=1),
+                colors=EXECUTED_RGB, thickness=0.002)
 
     def _binary(self, frame: p.BinaryFrame) -> None:
         if frame.kind == p.KIND_TWIN and frame.twin is not None and frame.visible is not None:

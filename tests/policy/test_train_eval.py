@@ -340,3 +340,30 @@ def test_bad_training_input_is_one_line_before_any_training(wipe_zarr: Path,
         assert p.returncode == 2, p.stderr
         assert expected in p.stderr and "Traceback" not in p.stderr
         assert not (Path(args[args.index("--out") + 1]) / "policy.pt").exists()
+
+
+def test_init_fine_tunes_the_given_policy(wipe_zarr: Path, trained: TrainResult,
+                                          tmp_path: Path) -> None:
+    """--init starts from the trained networks, window and normalisers (not random ones),
+    and refuses a dataset that lacks what the policy observes."""
+    from tactar.errors import ConfigError
+    from tactar.policy import TrainConfig, train_rdp
+
+    r = train_rdp(TrainConfig(dataset=wipe_zarr, out_dir=tmp_path / "tuned",
+                              init=trained.checkpoint, tokenizer_epochs=0, diffusion_epochs=0,
+                              progress=False, val_episodes=0))
+    tuned, base = RDPPolicy.load(r.checkpoint), RDPPolicy.load(trained.checkpoint)
+    assert tuned.meta.window == base.meta.window and tuned.meta.model == base.meta.model
+    for (k, a), (_, b) in zip(tuned.model.tokenizer.state_dict().items(),
+                              base.model.tokenizer.state_dict().items(), strict=True):
+        assert torch.equal(a, b), k
+    np.testing.assert_array_equal(tuned.meta.action_norm.scale, base.meta.action_norm.scale)
+    # a dataset without the tactile embedding the fast policy reads
+    import shutil
+
+    lean = tmp_path / "lean.zarr"
+    shutil.copytree(wipe_zarr, lean)
+    shutil.rmtree(lean / "data" / base.features.feedback[0])
+    with pytest.raises(ConfigError, match="lacks"):
+        train_rdp(TrainConfig(dataset=lean, out_dir=tmp_path / "x", init=trained.checkpoint,
+                              tokenizer_epochs=0, diffusion_epochs=0, progress=False))

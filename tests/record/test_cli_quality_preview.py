@@ -238,5 +238,21 @@ def test_live_preview_applies_server_messages() -> None:
         live.handle(p.pack_arrows("gel", ArrowField(arrows[:, :3], arrows[:, 3:6], arrows[:, 6]),
                                   t_capture_ns=1, t_send_ns=2, index=3))
         assert live.arms["main"].arrow_sensors == ["gel"]
+        # a policy's plan (tactar serve --policy) and the path the TCP took since
+        plan_world = np.array([[0.45, -0.1, 0.25], [0.47, -0.1, 0.24], [0.5, -0.1, 0.22]])
+        live.handle(p.to_json(p.PlanMsg(
+            arm="main", index=3, age_ms=5.0, rate_hz=1.0,
+            points_xr=[tuple(x) for x in T_xr_world.apply(plan_world)])))
+        assert live.plans["main"] == 3
+        np.testing.assert_allclose(live.plan_world["main"], plan_world, atol=1e-9)
+        for x in (0.45, 0.46, 0.47):
+            T = Transform(position=np.array([x, -0.1, 0.25]))
+            live.handle(p.to_json(p.StateMsg(
+                t_server_ns=2, controller_id=None,
+                arms={"main": p.ArmStateMsg(T_xr_tcp=p.pose_to_wire(T_xr_world @ T),
+                                            gripper_width_m=0.05, gripper_force_n=0.0,
+                                            engaged=False, holding=False, driver="policy")},
+                recording=p.RecordingStatus(state="idle"))))
+        np.testing.assert_allclose(live.executed("main")[:, 0], [0.45, 0.46, 0.47], atol=1e-9)
     finally:
         server.stop()

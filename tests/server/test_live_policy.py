@@ -3,6 +3,8 @@ the real server; the operator takes an arm over with the grip and hands it back.
 
 from __future__ import annotations
 
+import json
+import subprocess
 import time
 from pathlib import Path
 
@@ -13,6 +15,7 @@ import pytest
 from tactar.errors import ConfigError
 from tactar.record import load_episode
 from tactar.server import ServerThread, build_rig
+from tests.conftest import tactar_command
 from tests.server.server_doubles import TOKEN, WsClient, hello, make_settings, wait_for, xr_frame
 
 pytest.importorskip("mujoco")
@@ -112,6 +115,32 @@ def test_grip_takes_the_arm_over_and_release_hands_it_back(policy_server) -> Non
     ok = np.asarray(cmd.accepted, bool) & np.all(np.isfinite(cmd.position_m), axis=1)
     steps = np.linalg.norm(np.diff(np.asarray(cmd.position_m)[ok], axis=0), axis=1)
     assert steps.max() < 0.06, steps.max()
+
+    # the operator's corrections as a dataset, and the policy fine-tuned on it (the CLI)
+    rec = Path(srv.core.rig.recorder.saved[0]).parent
+    out = rec.parent / "corrections.zarr"
+    run = subprocess.run([*tactar_command(), "export", str(rec), "--to", "zarr", "--out",
+                          str(out), "--interventions-only", "--context", "0.5",
+                          "--no-progress", "--json"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    (span,) = report["episodes"]  # the one takeover, with up to half a second before it
+    start, end = (t for t, name, _ in ep.events if name.startswith("intervention_"))
+    taken_s = (end - start) * 1e-9
+    assert taken_s - 0.1 < span["duration_s"] < taken_s + 0.6, (span, taken_s)
+    assert span["duration_s"] < ep.duration_s - 0.3  # not the whole episode
+    tuned = rec.parent / "tuned"
+    run = subprocess.run([*tactar_command(), "train", str(out), "--out", str(tuned), "--init",
+                          str(srv.settings.policy), "--tokenizer-epochs", "1",
+                          "--diffusion-epochs", "1", "--val-episodes", "0", "--json"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    from tactar.policy import RDPPolicy
+
+    fine = RDPPolicy.load(tuned / "policy.pt")
+    base = RDPPolicy.load(Path(srv.settings.policy) / "policy.pt")
+    assert fine.meta.training["init"] == str(srv.settings.policy)
+    assert fine.features == base.features and fine.meta.model == base.meta.model
 
 
 def test_b_stops_the_policy_the_arm_holds_and_b_resumes_it(policy_server) -> None:
