@@ -165,10 +165,11 @@ class LivePolicy:
         self.stopped: str | None = None
         """Why the policy stopped (the arms hold until the operator takes over), or None."""
         self._taken: dict[str, bool] = dict.fromkeys(self.arms, False)
-        self._requests: queue.Queue[tuple[list[Any], int] | None] = queue.Queue(maxsize=1)
+        self._requests: queue.Queue[tuple[list[Any], int, int] | None] = queue.Queue(maxsize=1)
         self._results: queue.Queue[
-            tuple[Plan, dict[str, NDArray[np.float32]], int, float] | BaseException
+            tuple[Plan, dict[str, NDArray[np.float32]], int, int, float] | BaseException
         ] = queue.Queue()
+        self._epoch = 0  # a plan asked for before a hand-back (or resume) is not used
         self._pending = False
         self._have_chunk = False
         self._executed = 0
@@ -217,6 +218,7 @@ class LivePolicy:
         log.warning("policy resumed (%s)", reason)
         self.stopped = None
         self._have_chunk = False
+        self._epoch += 1
         self._held = False
         self.core.downlink.event("policy", {"stopped": ""})
 
@@ -319,6 +321,7 @@ class LivePolicy:
             self.stop(f"{arm}: the takeover ended with {fault}")
             return
         self._have_chunk = False  # back to the policy: re-plan from where the operator left
+        self._epoch += 1
         self._held = False
 
     # ----------------------------------------------------------------- planning
@@ -327,7 +330,7 @@ class LivePolicy:
         if self._pending:
             return
         try:
-            self._requests.put_nowait((self.policy.window(), self._step))
+            self._requests.put_nowait((self.policy.window(), self._step, self._epoch))
             self._pending = True
         except queue.Full:
             pass
@@ -340,7 +343,9 @@ class LivePolicy:
         self._pending = False
         if isinstance(result, BaseException):
             raise result
-        plan, preview, asked_at, ms = result
+        plan, preview, asked_at, epoch, ms = result
+        if epoch != self._epoch:  # sampled before the operator moved the arm: stale
+            return
         if not all(np.all(np.isfinite(v)) for v in preview.values()):
             raise FloatingPointError("the policy produced a non-finite plan")
         late = max(0, self._step - asked_at)  # steps already past when it arrives
@@ -358,12 +363,13 @@ class LivePolicy:
             req = self._requests.get()
             if req is None:
                 return
-            window, asked_at = req
+            window, asked_at, epoch = req
             t0 = time.perf_counter()
             try:
                 plan = self.policy.sample(window)
                 preview = self.policy.preview(plan)
-                self._results.put((plan, preview, asked_at, (time.perf_counter() - t0) * 1e3))
+                self._results.put((plan, preview, asked_at, epoch,
+                                   (time.perf_counter() - t0) * 1e3))
             except BaseException as exc:  # handed to the fast loop, which stops and holds
                 self._results.put(exc)
 
