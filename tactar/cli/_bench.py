@@ -68,6 +68,23 @@ def register(app: typer.Typer) -> None:
                         config=config)
         print_result(run(load), as_json=as_json)
 
+    @bench.command("live-policy")
+    def live_policy(
+        policy: Annotated[str, typer.Option("--policy", help="a trained policy (RUN folder)")],
+        task: Annotated[
+            str | None, typer.Option(help="simulated task (default: the policy's)")
+        ] = None,
+        seconds: Annotated[float, typer.Option(help="measured seconds")] = 20.0,
+        as_json: JsonOpt = False,
+    ) -> None:
+        """`tactar serve --policy RUN`: the fast loop's jitter while the slow policy plans."""
+        from pathlib import Path
+
+        from tactar.bench import print_result
+        from tactar.bench.live_policy import run
+
+        print_result(run(Path(policy), task=task, seconds=seconds), as_json=as_json)
+
     @bench.command("learning")
     def learning(
         tasks: Annotated[str, typer.Option(help="comma-separated sim tasks")] = "peel,wipe",

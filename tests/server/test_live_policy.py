@@ -213,3 +213,12 @@ def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
         assert tcp(srv)[2] - p0[2] > 0.02
         ws.send(xr_frame(seq))  # released: the stopped policy does not take it back
         assert wait_for(lambda: arm_state(srv)["driver"] == "hold")
+
+
+def test_bench_live_policy_measures_the_fast_loop(trained) -> None:
+    from tactar.bench.live_policy import run
+
+    result = run(trained.checkpoint.parent, task="wipe", seconds=3.0)
+    assert [f.unit for f in result.figures] == ["ms", "ms"]
+    assert result.data["steps"] > 30 and result.data["plans"] >= 2
+    assert all(np.isfinite(f.value) and f.value >= 0 for f in result.figures)
