@@ -328,12 +328,7 @@ class RDPPolicy:
         decoded with the feedback of its observation held constant (the fast policy then
         corrects them with the feedback as it comes)."""
         tokenizer = self.model.tokenizer
-        fb_t = None
-        if tokenizer is not None and self.meta.model.uses_feedback:
-            o = plan.observation
-            fb = np.concatenate([np.asarray(o.values[k], np.float32).reshape(-1)
-                                 for k in self.features.feedback])
-            fb_t = torch.from_numpy(self.meta.feedback_norm(fb))[None].to(self.device)
+        fb_t = self._feedback(plan.observation) if tokenizer is not None else None
         state = plan.state
         out: dict[str, list[NDArray[np.float32]]] = {a: [] for a in self.features.arms}
         for step in range(self.horizon):
@@ -366,17 +361,20 @@ class RDPPolicy:
             action = self._state.actions[:, self._state.step]
             self._state = _Chunk(self._state.actions, self._state.step + 1)
         else:
-            fb_t = None
-            if self.meta.model.uses_feedback:
-                o = obs if obs is not None else self._history[-1]
-                fb = np.concatenate([np.asarray(o.values[k], np.float32).reshape(-1)
-                                     for k in self.features.feedback])
-                fb_t = torch.from_numpy(self.meta.feedback_norm(fb))[None].to(self.device)
+            fb_t = self._feedback(obs if obs is not None else self._history[-1])
             action, self._state = tokenizer.step(self._state, fb_t)
         a = self.meta.action_norm.inverse(action[0].cpu().numpy())
         if not np.all(np.isfinite(a)):
             raise FloatingPointError("the policy produced a non-finite action")
         return action_to_targets(a, self._base, self.features, relative=self.meta.window.relative)
+
+    def _feedback(self, obs: Observation) -> Tensor | None:
+        """The fast policy's (1, F) normalised feedback row from ``obs`` (None without)."""
+        if not self.meta.model.uses_feedback:
+            return None
+        fb = np.concatenate([np.asarray(obs.values[k], np.float32).reshape(-1)
+                             for k in self.features.feedback])
+        return torch.from_numpy(self.meta.feedback_norm(fb))[None].to(self.device)
 
     def skip(self, steps: int) -> None:
         """Latency matching: drop the first ``steps`` actions of the chunk, fed the latest

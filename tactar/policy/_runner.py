@@ -9,6 +9,7 @@ of the chunk is used up, and sends the fast policy's action for this step.
 from __future__ import annotations
 
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -141,14 +142,11 @@ class PolicyRunner:
         if self.stopped is not None:
             return
         states = {arm: self.robot.get_state(arm) for arm in self.policy.features.arms}
-        if cfg.max_contact_force_n is not None:
-            for arm, state in states.items():
-                force = float(np.linalg.norm(state.wrench_tcp[:3]))
-                if force > cfg.max_contact_force_n:
-                    self.hold()
-                    self.stopped = (f"{arm}: contact force {force:.1f} N > "
-                                    f"{cfg.max_contact_force_n:g} N")
-                    return
+        over = self.over_force(states)
+        if over is not None:
+            self.hold()
+            self.stopped = over
+            return
         obs = self.observation(states)
         self.policy.observe(obs)
         if self.policy.steps_left == 0 or self._executed >= self.execute_steps:
@@ -166,12 +164,34 @@ class PolicyRunner:
             self.stopped = "non-finite action"
             raise
         self.stats.act_ms.append((time.perf_counter() - t0) * 1e3)
-        for arm, (pose, width) in targets.items():
-            if self.robot.set_tcp_target(arm, transform_of(pose)) is None:
-                self.stats.rejected_targets += 1
-            self.robot.set_gripper(arm, GripperCommand(max(0.0, width), cfg.gripper_max_force_n))
+        self.stats.rejected_targets += self.send(targets)
         self._executed += 1
         self.stats.steps += 1
+
+    def over_force(self, states: dict[str, ArmState]) -> str | None:
+        """Why the contact force calls for the safety stop (an arm over the limit), or None."""
+        limit = self.config.max_contact_force_n
+        if limit is None:
+            return None
+        for arm, state in states.items():
+            force = float(np.linalg.norm(state.wrench_tcp[:3]))
+            if force > limit:
+                return f"{arm}: contact force {force:.1f} N > {limit:g} N"
+        return None
+
+    def send(self, targets: dict[str, tuple[NDArray[np.float32], float]], *,
+             skip: Collection[str] = ()) -> int:
+        """Command each arm's (pose9, gripper width) target, except the arms in ``skip``
+        (someone else drives them); returns how many targets the robot rejected."""
+        rejected = 0
+        for arm, (pose, width) in targets.items():
+            if arm in skip:
+                continue
+            if self.robot.set_tcp_target(arm, transform_of(pose)) is None:
+                rejected += 1
+            self.robot.set_gripper(arm, GripperCommand(max(0.0, width),
+                                                       self.config.gripper_max_force_n))
+        return rejected
 
     def hold(self) -> None:
         for arm in self.policy.features.arms:

@@ -31,8 +31,9 @@ from numpy.typing import NDArray
 from tactar.errors import ConfigError, InputError
 from tactar.geometry import Transform
 from tactar.policy import Plan, PolicyRunner, RDPPolicy, RunnerConfig
-from tactar.robot import GripperCommand, Robot
-from tactar.schema import stream_name, transform_of
+from tactar.robot import Robot
+from tactar.schema import stream_name
+from tactar.server._rig import at_sim_rate
 from tactar.tactile import MarkerFrame
 
 if TYPE_CHECKING:
@@ -65,15 +66,11 @@ class RigReadings:
         task, robot = rig.task, rig.robot
         if task is not None and hasattr(robot, "add_tick_callback"):
             self.objects = tuple(task.objects)
-            period_ns = round(1e9 / object_hz)
-            due = {"t": 0}
 
-            def on_tick(sim: Any) -> None:
-                if sim.time_ns >= due["t"]:
-                    due["t"] = sim.time_ns + period_ns
-                    self._objects = task.object_poses()
+            def take(sim: Any) -> None:
+                self._objects = task.object_poses()
 
-            robot.add_tick_callback(on_tick)
+            at_sim_rate(robot, object_hz, take)
 
     def _on_frame(self, name: str, frame: MarkerFrame) -> None:
         self._flow[name] = frame.flow_px
@@ -269,11 +266,10 @@ class LivePolicy:
         if self.stopped is not None:
             return
         states = {arm: self.robot.get_state(arm) for arm in self.arms}
-        limit = self.runner.config.max_contact_force_n
-        for arm, st in states.items():
-            if limit is not None and st.tcp_force_n > limit:
-                self.stop(f"{arm}: contact force {st.tcp_force_n:.1f} N > {limit:g} N")
-                return
+        over = self.runner.over_force(states)
+        if over is not None:
+            self.stop(over)
+            return
         try:
             obs = self.runner.observation(states)
         except InputError as exc:  # a sensor not seen yet: wait, holding
@@ -289,13 +285,8 @@ class LivePolicy:
             self._request()
         targets = self.policy.act(obs)  # FloatingPointError -> stop, hold
         self._held = False
-        for arm, (pose, width) in targets.items():
-            if engaged[arm]:
-                continue  # the operator has it
-            if self.robot.set_tcp_target(arm, transform_of(pose)) is None:
-                self.stats.rejected_targets += 1
-            self.robot.set_gripper(arm, GripperCommand(max(0.0, width),
-                                                       self.runner.config.gripper_max_force_n))
+        self.stats.rejected_targets += self.runner.send(  # the operator has the engaged arms
+            targets, skip={arm for arm, on in engaged.items() if on})
         self._executed += 1
         self.stats.steps += 1
 

@@ -13,7 +13,7 @@ import os
 from collections.abc import Callable
 from typing import Any, Protocol, cast
 
-from tactar.server._rig import Rig
+from tactar.server._rig import Rig, at_sim_rate
 from tactar.tactile import MarkerFrame, SensorProfile
 from tactar.teleop import HandSample
 
@@ -91,15 +91,9 @@ def attach_recorder(
 def _record_objects(robot: Any, task: Any, recorder: Any, rate_hz: float = 30.0) -> None:
     """A simulated task's object poses at ``rate_hz`` while an episode is open, taken on the
     simulation thread (a consistent state; the recorder's write only queues)."""
-    period_ns = round(1e9 / rate_hz)
-    due = {"t": 0}
 
-    def on_tick(sim: Any) -> None:
-        t = sim.time_ns
-        if not recorder.recording or t < due["t"]:
-            return
-        due["t"] = t + period_ns
+    def record(sim: Any) -> None:
         for name, T in task.object_poses().items():
-            recorder.write_object_pose(name, T, t)
+            recorder.write_object_pose(name, T, sim.time_ns)
 
-    robot.add_tick_callback(on_tick)
+    at_sim_rate(robot, rate_hz, record, when=lambda: recorder.recording)

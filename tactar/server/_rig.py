@@ -377,3 +377,19 @@ def _quietly(fn: Callable[[], object], what: str) -> None:
         fn()
     except Exception as exc:
         log.warning("%s did not close cleanly: %s", what, exc)
+
+
+def at_sim_rate(robot: Any, rate_hz: float, fn: Callable[[Any], None], *,
+                when: Callable[[], bool] | None = None) -> None:
+    """Call ``fn(sim)`` on the simulation thread, after a physics tick, at most ``rate_hz``
+    times per simulated second while ``when()`` (a consistent state: the physics is not
+    running)."""
+    period_ns = round(1e9 / rate_hz)
+    due = {"t": 0}
+
+    def on_tick(sim: Any) -> None:
+        if (when is None or when()) and sim.time_ns >= due["t"]:
+            due["t"] = sim.time_ns + period_ns
+            fn(sim)
+
+    robot.add_tick_callback(on_tick)
