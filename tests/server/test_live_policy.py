@@ -42,9 +42,13 @@ def policy_server(tmp_path: Path, trained):
 def test_the_policy_drives_the_arm_and_its_plans_reach_the_page(policy_server) -> None:
     srv = policy_server
     start = tcp(srv)
-    with WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:  # a watcher: no controller input
+    with WsClient(f"{srv.ws_url}?token={TOKEN}") as ws, \
+            WsClient(srv.ws_url) as tokenless:  # two watchers, one without the token
         ws.send(hello(want_control=False))
+        tokenless.send(hello())
         ws.next_json("welcome")
+        assert tokenless.next_json("welcome")["role"] == "watch"
+        assert tokenless.next_json("plan", timeout_s=30)["arm"] == "main"  # both see plans
         plan = ws.next_json("plan", timeout_s=30)
         state = ws.next_json("state")
         assert plan["arm"] == "main" and len(plan["points_xr"]) >= 2
