@@ -46,6 +46,7 @@ def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> 
             idle = stats.jitter_p99_ms(while_planning=False)
             share = float(np.mean(stats.planning_steps)) if stats.planning_steps else 0.0
             steps, plans, rate = stats.steps, stats.plans, stats.plan_rate_hz()
+            realtime = live.realtime
     figures = [
         Figure("fast loop period error p99, while the slow policy plans", planning,
                TARGET_JITTER_P99_MS, "ms"),
@@ -57,6 +58,9 @@ def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> 
         f"({rate:.2f} plans/s), slow policy p50 {np.median(plan_ms):.1f} ms per plan; "
         f"{share:.0%} of the steps ran while a plan was being sampled",
         f"policy stopped: {stopped}" if stopped else "the policy ran to the end",
+        ("the fast loop ran with real-time priority (SCHED_FIFO)" if realtime else
+         "the fast loop ran WITHOUT real-time priority (not permitted here): expect a few ms"),
+        "the slow policy sampled in its own process (niceness 10)",
     ]
     return BenchResult(
         title=(f"live policy benchmark: tactar serve --task {task} --policy {checkpoint} "
@@ -64,6 +68,7 @@ def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> 
         figures=figures, notes=notes,
         data={"task": task, "seconds": seconds, "steps": steps, "plans": plans,
               "plan_ms": plan_ms, "jitter_p99_planning_ms": planning,
-              "jitter_p99_idle_ms": idle, "stopped": stopped, "cpu_count": os.cpu_count()},
+              "jitter_p99_idle_ms": idle, "stopped": stopped, "realtime": realtime,
+              "cpu_count": os.cpu_count()},
         reference_us=reference_us,
     )

@@ -8,6 +8,7 @@ Train on a zarr export (``tactar train DATA.zarr``), run it back in the simulato
 """
 
 from tactar.policy._data import FeatureSpec, Normalizer, WindowSpec, to_absolute, to_relative
+from tactar.policy._planner import PlannerError, PlannerProcess, PlanResult
 from tactar.policy._policy import (
     CHECKPOINT_FORMAT,
     ModelConfig,
@@ -33,6 +34,9 @@ __all__ = [
     "Normalizer",
     "Observation",
     "Plan",
+    "PlanResult",
+    "PlannerError",
+    "PlannerProcess",
     "PolicyMeta",
     "PolicyRunner",
     "RDPModel",

@@ -283,11 +283,17 @@ class RDPPolicy:
         idx = [max(0, n - 1 - w.obs_stride * k) for k in range(w.obs_steps - 1, -1, -1)]
         return [self._history[i] for i in idx]
 
-    @torch.no_grad()
     def sample(self, window: list[Observation] | None = None) -> Plan:
-        """Sample a latent chunk from ``window`` (default: the current one) without
-        installing it: the slow policy, safe to run on another thread than :meth:`act`."""
+        """Sample a chunk from ``window`` (default: the current one) without installing it:
+        the slow policy, safe to run on another thread than :meth:`act`."""
         window = window if window is not None else self.window()
+        return self.plan_from(self.sample_latent(window), window)
+
+    @torch.no_grad()
+    def sample_latent(self, window: list[Observation]) -> NDArray[np.float32]:
+        """The slow policy alone: ``window`` -> (1, t, d) latent chunk (the tokenizer's
+        scale), or the (1, T, A) normalised action chunk for Diffusion Policy. Plain numbers,
+        so another process can sample them (``tactar.policy.PlannerProcess``)."""
         if not window:
             raise RuntimeError("observe() at least one step before plan()")
         # the window as a one-window "episode", cut exactly as in training
@@ -304,6 +310,15 @@ class RDPPolicy:
         z = self.model.diffusion.sample(cond, generator=self.generator)
         z = z * torch.from_numpy(self.meta.latent_std).to(z) + torch.from_numpy(
             self.meta.latent_mean).to(z)
+        return np.ascontiguousarray(z.cpu().numpy(), np.float32)
+
+    @torch.no_grad()
+    def plan_from(self, latent: NDArray[np.float32], window: list[Observation]) -> Plan:
+        """The plan of a sampled ``latent`` (:meth:`sample_latent`), anchored at the TCP
+        poses of the window's newest observation."""
+        if not window:
+            raise RuntimeError("observe() at least one step before plan()")
+        z = torch.from_numpy(np.asarray(latent, np.float32)).to(self.device)
         tokenizer = self.model.tokenizer
         state = _Chunk(z, 0) if tokenizer is None else tokenizer.start(z)
         latest = window[-1]

@@ -67,7 +67,8 @@ class ServerCore:
             from tactar.server._policy import LivePolicy
 
             self.policy = LivePolicy(self, settings.policy,
-                                     max_contact_force_n=settings.policy_max_force_n)
+                                     max_contact_force_n=settings.policy_max_force_n,
+                                     realtime_priority=settings.policy_realtime_priority)
             self.teleop.shared = True
         self.ready = False
         self.loop: asyncio.AbstractEventLoop | None = None

@@ -2,21 +2,22 @@
 
 The fast loop (its own thread, at the policy's rate) observes, steps the fast policy and
 commands the arms through the same robot the teleoperation drives (recorded with
-``source: policy``); the slow policy samples the next chunk on a planner thread, so the fast
-loop never waits for it: a chunk that arrives late has its past actions skipped (latency
-matching). An operator who squeezes the grip of the controller driving an arm takes that arm
-over at once (the clutch latches on its pose); releasing hands it back to the policy, which
-re-plans from the current observation. Any doubt (a non-finite action, a contact force over
-the limit, a missing observation) holds the arms and says so.
+``source: policy``); the slow policy samples the next chunk in a process of its own
+(:class:`tactar.policy.PlannerProcess`: it never holds this process's interpreter lock), so
+the fast loop never waits for it: a chunk that arrives late has its past actions skipped
+(latency matching). An operator who squeezes the grip of the controller driving an arm takes
+that arm over at once (the clutch latches on its pose); releasing hands it back to the
+policy, which re-plans from the current observation. Any doubt (a non-finite action, a
+contact force over the limit, a missing observation, a planner that fails) holds the arms and
+says so.
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import logging
 import math
-import queue
+import os
 import sys
 import threading
 import time
@@ -30,7 +31,7 @@ from numpy.typing import NDArray
 
 from tactar.errors import ConfigError, InputError
 from tactar.geometry import Transform
-from tactar.policy import Plan, PolicyRunner, RDPPolicy, RunnerConfig
+from tactar.policy import PlannerProcess, PlanResult, PolicyRunner, RDPPolicy, RunnerConfig
 from tactar.robot import Robot
 from tactar.schema import stream_name
 from tactar.server._rig import at_sim_rate
@@ -127,7 +128,8 @@ class LivePolicy:
     """Drives the arms of a live server with a trained policy (see the module docstring)."""
 
     def __init__(self, core: ServerCore, checkpoint: Path, *,
-                 max_contact_force_n: float | None = 60.0) -> None:
+                 max_contact_force_n: float | None = 60.0,
+                 realtime_priority: int = 10) -> None:
         run = Path(checkpoint)
         path = run / "policy.pt" if run.is_dir() else run
         if not path.is_file():
@@ -159,15 +161,16 @@ class LivePolicy:
         self.arms = tuple(f.arms)
         self.rate_hz = float(f.rate_hz)
         self.stats = LivePolicyStats()
+        self.realtime_priority = realtime_priority
+        self.realtime = False
+        """The fast loop got real-time priority."""
         self.stopped: str | None = None
         """Why the policy stopped (the arms hold until the operator takes over), or None."""
         self._taken: dict[str, bool] = dict.fromkeys(self.arms, False)
-        self._requests: queue.Queue[tuple[list[Any], int, int] | None] = queue.Queue(maxsize=1)
-        self._results: queue.Queue[
-            tuple[Plan, dict[str, NDArray[np.float32]], int, int, float] | BaseException
-        ] = queue.Queue()
+        self.planner = PlannerProcess(path)
+        self._asked: dict[int, list[Any]] = {}  # plan request -> the window it samples
+        self._request_id = 0
         self._epoch = 0  # a plan asked for before a hand-back (or resume) is not used
-        self._pending = False
         self._have_chunk = False
         self._executed = 0
         self._step = 0
@@ -181,22 +184,20 @@ class LivePolicy:
     def start(self) -> None:
         import torch
 
-        torch.set_num_threads(1)  # the planner on one core, the fast loop keeps the other
+        torch.set_num_threads(1)  # the fast policy's GRU step: one core is plenty
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self.policy.reset()
-        for name, target in (("tactar-policy", self._fast_loop),
-                             ("tactar-planner", self._planner)):
-            t = threading.Thread(target=target, name=name, daemon=True)
-            t.start()
-            self._threads.append(t)
+        self.planner.start()  # it loads the checkpoint while the fast loop holds
+        t = threading.Thread(target=self._fast_loop, name="tactar-policy", daemon=True)
+        t.start()
+        self._threads.append(t)
 
     def close(self) -> None:
         self._stop.set()
-        with contextlib.suppress(queue.Full):
-            self._requests.put_nowait(None)
         for t in self._threads:
             t.join(timeout=5.0)
         self._threads = []
+        self.planner.close()
 
     def driver(self, arm: str) -> Driver:
         """Who drives ``arm`` now."""
@@ -231,7 +232,22 @@ class LivePolicy:
 
     # --------------------------------------------------------------- fast loop
 
+    def _realtime(self) -> None:
+        """Real-time (SCHED_FIFO) priority for this thread, as robot control loops run:
+        on 2 busy cores the normal scheduler wakes it up to 3 ms late."""
+        priority = self.realtime_priority
+        if not priority or not hasattr(os, "sched_setscheduler"):
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            self.realtime = True
+        except (OSError, ValueError) as exc:
+            log.warning("the policy's fast loop runs without real-time priority (%s): its "
+                        "timing jitters by a few ms on a busy machine; allow it with "
+                        "CAP_SYS_NICE or an rtprio limit (limits.conf)", exc)
+
     def _fast_loop(self) -> None:
+        self._realtime()
         period = 1.0 / self.rate_hz
         next_t = time.perf_counter()
         last_t: float | None = None
@@ -242,7 +258,7 @@ class LivePolicy:
                 continue
             if last_t is not None:
                 self.stats.period_error_ms.append(abs(now - last_t - period) * 1e3)
-                self.stats.planning_steps.append(self._pending)
+                self.stats.planning_steps.append(self.planner.busy)
             last_t = now
             next_t += period
             if next_t < now - period:  # far behind (a stall): do not catch up in a burst
@@ -318,51 +334,37 @@ class LivePolicy:
     # ----------------------------------------------------------------- planning
 
     def _request(self) -> None:
-        if self._pending:
+        if self.planner.busy or not self.planner.ready:  # a window sampled later is stale
             return
-        try:
-            self._requests.put_nowait((self.policy.window(), self._step, self._epoch))
-            self._pending = True
-        except queue.Full:
-            pass
+        self._request_id += 1
+        window = self.policy.window()
+        if self.planner.submit(window, (self._request_id, self._step, self._epoch)):
+            self._asked = {self._request_id: window}
 
     def _take_result(self) -> None:
-        try:
-            result = self._results.get_nowait()
-        except queue.Empty:
+        result: PlanResult | None = self.planner.poll()  # PlannerError -> stop, hold
+        if result is None:
             return
-        self._pending = False
-        if isinstance(result, BaseException):
-            raise result
-        plan, preview, asked_at, epoch, ms = result
-        if epoch != self._epoch:  # sampled before the operator moved the arm: stale
+        request, asked_at, epoch = result.tag
+        window = self._asked.pop(request, None)
+        if window is None or epoch != self._epoch:  # sampled before the operator moved it
             return
-        if not all(np.all(np.isfinite(v)) for v in preview.values()):
+        if not np.all(np.isfinite(result.latent)) or not all(
+                np.all(np.isfinite(v)) for v in result.preview.values()):
             raise FloatingPointError("the policy produced a non-finite plan")
         late = max(0, self._step - asked_at)  # steps already past when it arrives
-        self.policy.install(plan, skip=min(late, self.policy.horizon - 1))
+        if late >= self.policy.horizon - 1:  # nothing of it is left to do: sample anew
+            self._request()
+            return
+        plan = self.policy.plan_from(result.latent, window)
+        self.policy.install(plan, skip=late)
         self._have_chunk = True
         self._executed = 0
         self.stats.plans += 1
-        self.stats.plan_ms.append(ms)
+        self.stats.plan_ms.append(result.ms)
         self.stats.plan_times_s.append(time.monotonic())
         self._plan_index += 1
-        self._publish_plan(preview, late)
-
-    def _planner(self) -> None:
-        while not self._stop.is_set():
-            req = self._requests.get()
-            if req is None:
-                return
-            window, asked_at, epoch = req
-            t0 = time.perf_counter()
-            try:
-                plan = self.policy.sample(window)
-                preview = self.policy.preview(plan)
-                self._results.put((plan, preview, asked_at, epoch,
-                                   (time.perf_counter() - t0) * 1e3))
-            except BaseException as exc:  # handed to the fast loop, which stops and holds
-                self._results.put(exc)
+        self._publish_plan(result.preview, late)
 
     def _publish_plan(self, preview: dict[str, NDArray[np.float32]], skipped: int) -> None:
         now = time.monotonic_ns()

@@ -106,6 +106,11 @@ class ServeSettings(_Strict):
     policy_max_force_n: float | None = Field(
         default=60.0, gt=0.0, le=1000.0,
         description="the policy stops and the arms hold above this TCP contact force (N)")
+    policy_realtime_priority: int = Field(
+        default=10, ge=0, le=99,
+        description="SCHED_FIFO priority of the policy's fast loop (0: the normal scheduler); "
+        "without the right to it (CAP_SYS_NICE, an rtprio limit) it runs normally, with a "
+        "warning")
     sim_tactile: bool = Field(default=True, description="simulated tactile pads (sim only)")
     sim_cameras: bool = Field(default=True, description="simulated wrist cameras (sim only)")
     web_dir: Path | None = Field(

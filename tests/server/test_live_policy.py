@@ -4,6 +4,8 @@ the real server; the operator takes an arm over with the grip and hands it back.
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import time
 from pathlib import Path
@@ -176,7 +178,7 @@ def test_a_missing_or_foreign_policy_is_one_clear_error(tmp_path: Path, trained)
         ServerThread(settings, rig=build_rig(settings)).start()
 
 
-@pytest.mark.parametrize("fault", ["nan", "force"])
+@pytest.mark.parametrize("fault", ["nan", "force", "planner"])
 def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
         tmp_path: Path, trained, fault: str) -> None:
     import torch
@@ -191,7 +193,7 @@ def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
             model.tokenizer.head.bias.fill_(float("nan"))
         run = tmp_path / "broken"
         save_checkpoint(run / "policy.pt", model, meta)
-    else:  # the policy presses the sponge into the vase: stop far below what it reaches
+    elif fault == "force":  # the policy presses the sponge into the vase: stop far below
         limit = 2.0
     settings = make_settings(tmp_path, sim=True, sim_cameras=False, task="wipe", policy=run,
                              policy_max_force_n=limit)
@@ -199,9 +201,15 @@ def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
             WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
         ws.send(hello())
         ws.next_json("welcome")
+        if fault == "planner":  # the slow policy's process dies while the policy drives
+            assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=30)
+            pid = srv.core.policy.planner.pid
+            assert pid is not None
+            os.kill(pid, signal.SIGKILL)
         event = ws.next_json("event", where=lambda m: m["name"] == "policy", timeout_s=30)
         why = event["detail"]["stopped"]
-        assert ("non-finite" in why) if fault == "nan" else ("contact force" in why), why
+        expected = {"nan": "non-finite", "force": "contact force", "planner": "planner process"}
+        assert expected[fault] in why, why
         assert wait_for(lambda: arm_state(srv)["driver"] == "hold")
         p0 = tcp(srv)
         seq = 0
