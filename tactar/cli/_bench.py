@@ -90,6 +90,8 @@ def register(app: typer.Typer) -> None:
         tasks: Annotated[str, typer.Option(help="comma-separated sim tasks")] = "peel,wipe",
         out: Annotated[str, typer.Option(help="results folder (reused when re-run)")] = "results",
         demos: Annotated[int, typer.Option(help="scripted demonstrations per task")] = 20,
+        push: Annotated[float, typer.Option(
+            help="DART-style pushes of the expert's targets, up to this many m")] = 0.008,
         seeds: Annotated[int, typer.Option(help="evaluation seeds per table cell")] = 10,
         variants: Annotated[str, typer.Option(
             help="rdp,dp,rdp-symmetric,rdp-force,rdp-absolute")] = "rdp,dp,rdp-symmetric,"
@@ -114,7 +116,7 @@ def register(app: typer.Typer) -> None:
             return tuple(x.strip() for x in text.split(",") if x.strip())
 
         load = LearningLoad(
-            tasks=split(tasks), out=Path(out), demos=demos, seeds=seeds,
+            tasks=split(tasks), out=Path(out), demos=demos, push_m=push, seeds=seeds,
             variants=split(variants), variations=split(variations),
             tokenizer_epochs=tokenizer_epochs, diffusion_epochs=diffusion_epochs,
             unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras, device=device)

@@ -146,8 +146,8 @@ def register(app: typer.Typer) -> None:
             )
         typer.echo(
             f"{r.task} ({r.variation}): mean score {r.mean_score:.3f} over {len(r.episodes)} "
-            f"episodes; slow policy {r.plan_ms_p50:.1f} ms, fast policy {r.act_ms_p50:.2f} ms "
-            "per call (p50)"
+            f"episodes; slow policy {r.plan_ms_p50:.1f} / {r.plan_ms_p99:.1f} ms, fast policy "
+            f"{r.act_ms_p50:.2f} / {r.act_ms_p99:.2f} ms per call (p50 / p99)"
         )
         if as_json:
             typer.echo(json.dumps(r.to_dict()))

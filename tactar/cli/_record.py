@@ -87,6 +87,9 @@ def register(app: typer.Typer) -> None:
                      "WebSocket as a person would (controller poses, clutch, safety filter, "
                      "the server's recorder); real-time episodes with source: teleop")
         ] = False,
+        push: Annotated[float, typer.Option(
+            help="push the expert's targets by up to this many m now and then; the recorded "
+                 "commands are the expert's corrections (DART-style demonstrations)")] = 0.0,
         as_json: JsonOpt = False,
     ) -> None:
         """Record scripted demonstrations in the simulator (headless).
@@ -124,6 +127,7 @@ def register(app: typer.Typer) -> None:
                 variation=variation,
                 cameras=cameras,
                 tactile_images=tactile_images,
+                push_m=push,
             ),
             on_episode=done,
         )

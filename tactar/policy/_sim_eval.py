@@ -82,6 +82,8 @@ class EvalResult:
     episodes: list[EpisodeScore]
     plan_ms_p50: float
     act_ms_p50: float
+    plan_ms_p99: float = float("nan")
+    act_ms_p99: float = float("nan")
 
     @property
     def mean_score(self) -> float:
@@ -157,8 +159,8 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
             plan_ms += stats.plan_ms
             act_ms += stats.act_ms
     return EvalResult(task=task, variation=config.variation, episodes=scores,
-                      plan_ms_p50=float(np.median(plan_ms)) if plan_ms else float("nan"),
-                      act_ms_p50=float(np.median(act_ms)) if act_ms else float("nan"))
+                      plan_ms_p50=_percentile(plan_ms, 50), act_ms_p50=_percentile(act_ms, 50),
+                      plan_ms_p99=_percentile(plan_ms, 99), act_ms_p99=_percentile(act_ms, 99))
 
 
 class _PolicyDriver:
@@ -218,3 +220,7 @@ def _run_episode(ep: Any, policy: RDPPolicy, readings: _SimReadings, config: Eva
                         tcp_travel_m=round(drive.travel, 4), steps=s.steps, plans=s.plans,
                         rejected_targets=s.rejected_targets, stopped=runner.stopped,
                         recording=recording), s
+
+
+def _percentile(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")

@@ -41,6 +41,10 @@ class SimRecordConfig:
         cameras: record the wrist (and external) cameras.
         camera_fps / camera_size: camera rate and (width, height).
         success_score: score at or above which an episode is labelled "success".
+        push_m: largest push of the expert's targets (0: none): DART-style corrective
+            demonstrations (see :class:`PushedTargets`); the recorded commands are the
+            expert's own, so the data shows how it brings the arm back.
+        push_every_s: mean time between pushes.
     """
 
     task: str = "wipe"
@@ -57,8 +61,14 @@ class SimRecordConfig:
     camera_fps: float = 30.0
     camera_size: tuple[int, int] = (320, 240)
     success_score: float = 1.0
+    push_m: float = 0.0
+    push_every_s: float = 1.5
 
     def __post_init__(self) -> None:
+        if not (0.0 <= self.push_m <= 0.03):
+            raise ConfigError(f"--push must be within 0 .. 0.03 m, got {self.push_m}")
+        if not self.push_every_s > 0:
+            raise ConfigError(f"--push-every must be > 0 s, got {self.push_every_s}")
         if self.episodes < 1:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
         if self.seconds is not None and not (np.isfinite(self.seconds) and self.seconds > 0):
@@ -98,13 +108,18 @@ def record_sim_episodes(
                         "scripted": config.scripted,
                         "variation": config.variation,
                         "seed": seed,
+                        "push_m": config.push_m,
                         "robot": {"arms": list(robot.arm_names)},
                     }
                 )
                 seconds = config.seconds if config.seconds is not None else task.default_seconds
                 # the wrapper hands SimRobot's extras (time_ns, tick callbacks) through
-                expert = (task.expert(cast("SimRobot", RecordingRobot(robot, rec, source="expert")))
-                          if config.scripted else None)
+                driven: Any = robot
+                if config.push_m > 0:
+                    driven = PushedTargets(robot, max_m=config.push_m, every_s=config.push_every_s,
+                                           rng=np.random.default_rng([seed, 1]))
+                recording = RecordingRobot(driven, rec, source="expert")
+                expert = task.expert(cast("SimRobot", recording)) if config.scripted else None
                 drive = _ExpertDriver(expert, max(1, round(1.0 / (EXPERT_HZ * robot.control_dt_s))))
                 record_loop(ep, rec, seconds=seconds, drive=drive, state_hz=config.state_hz,
                             variation=config.variation)
@@ -118,6 +133,63 @@ def record_sim_episodes(
         if on_episode is not None:
             on_episode(info)
     return infos
+
+
+class PushedTargets:
+    """The robot the expert drives, with its TCP targets pushed now and then (DART-style
+    demonstrations: Laskey et al., 2017).
+
+    A scripted expert is perfect: its demonstrations never leave a thin path, and a policy a
+    few millimetres off it sees what no demonstration showed (and did nothing about it). Here
+    every ``every_s`` on average (at random) each arm's target is pushed by up to ``max_m``
+    in a random direction (ramped in over 0.15 s, held 0.25 s, ramped out over 0.3 s) on its
+    way to the robot; the recorder above this wrapper writes the expert's own target, so the
+    demonstrations show the arm off its path and the expert's command bringing it back (or,
+    in contact, the force it reacts to). Everything else is passed through.
+    """
+
+    RAMP_IN_S, HOLD_S, RAMP_OUT_S = 0.15, 0.25, 0.3
+
+    def __init__(self, robot: Any, *, max_m: float, every_s: float,
+                 rng: np.random.Generator) -> None:
+        self.robot, self.max_m, self.every_s, self.rng = robot, max_m, every_s, rng
+        self._push: dict[str, tuple[float, np.ndarray]] = {}  # arm -> (start s, vector)
+        self._next: dict[str, float] = {}
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.robot, name)
+
+    def offset(self, arm: str, t_s: float) -> np.ndarray:
+        """The push on ``arm``'s target at simulated time ``t_s`` (m, world frame)."""
+        if arm not in self._next:
+            self._next[arm] = t_s + float(self.rng.exponential(self.every_s))
+        if arm not in self._push and t_s >= self._next[arm]:
+            v = self.rng.normal(size=3)
+            length = float(self.rng.uniform(0.3, 1.0)) * self.max_m
+            v *= length / max(float(np.linalg.norm(v)), 1e-9)
+            self._push[arm] = (t_s, v)
+        if arm not in self._push:
+            return np.zeros(3)
+        start, v = self._push[arm]
+        age = t_s - start
+        if age < self.RAMP_IN_S:
+            return v * (age / self.RAMP_IN_S)
+        if age < self.RAMP_IN_S + self.HOLD_S:
+            return v
+        out = age - self.RAMP_IN_S - self.HOLD_S
+        if out < self.RAMP_OUT_S:
+            return v * (1.0 - out / self.RAMP_OUT_S)
+        del self._push[arm]
+        self._next[arm] = t_s + float(self.rng.exponential(self.every_s))
+        return np.zeros(3)
+
+    def set_tcp_target(self, arm: str, T_world_target: Any) -> Any:
+        from tactar.geometry import Transform
+
+        push = self.offset(arm, float(self.robot.time_s))
+        pushed = Transform(position=np.asarray(T_world_target.position) + push,
+                           quat_wxyz=T_world_target.quat_wxyz)
+        return self.robot.set_tcp_target(arm, pushed)
 
 
 class _ExpertDriver:

@@ -1,0 +1,79 @@
+"""DART-style demonstrations (`tactar record --sim --push M`): the arm is pushed off the
+expert's path, the recorded commands are the expert's own (what brings it back)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tactar.errors import ConfigError
+from tactar.export import ExportConfig, export_zarr
+from tactar.record._sim import PushedTargets, SimRecordConfig, record_sim_episodes
+
+pytest.importorskip("mujoco")
+
+
+def _tcp_vs_command(tmp_path: Path, push_m: float) -> tuple[np.ndarray, np.ndarray]:
+    rec = tmp_path / f"rec-{push_m}"
+    record_sim_episodes(SimRecordConfig(task="wipe", episodes=1, out_dir=rec, seconds=5.0,
+                                        seed=3, cameras=False, tactile_images=False,
+                                        push_m=push_m, push_every_s=0.8))
+    import zarr
+
+    out = tmp_path / f"data-{push_m}.zarr"
+    export_zarr(rec, out, ExportConfig(progress=False))
+    data = zarr.open_group(str(out), mode="r")["data"]
+    return (np.asarray(data["main_robot_tcp_pose"])[:, :3],
+            np.asarray(data["main_target_tcp_pose"])[:, :3])
+
+
+def test_pushes_move_the_arm_off_the_recorded_commands(tmp_path: Path) -> None:
+    tcp0, cmd0 = _tcp_vs_command(tmp_path, 0.0)
+    tcp1, cmd1 = _tcp_vs_command(tmp_path, 0.012)
+    off0 = np.linalg.norm(tcp0 - cmd0, axis=1)
+    off1 = np.linalg.norm(tcp1 - cmd1, axis=1)
+    # the pushed arm is off its recorded command by millimetres more than the expert's lag
+    assert np.median(off1) > np.median(off0) + 0.002, (np.median(off1), np.median(off0))
+    # the recorded commands are the expert's smooth path, not the pushes (a ramp of up to
+    # 12 mm in 0.15 s would be a 2 mm step at 24 Hz)
+    step0 = np.linalg.norm(np.diff(cmd0, axis=0), axis=1).max()
+    step1 = np.linalg.norm(np.diff(cmd1, axis=0), axis=1).max()
+    assert step1 < step0 + 0.001
+
+
+def test_push_offsets_are_bounded_ramped_and_come_back_to_zero() -> None:
+    class Clock:
+        time_s = 0.0
+
+    pushed = PushedTargets(Clock(), max_m=0.01, every_s=0.5, rng=np.random.default_rng(0))
+    t = np.arange(0.0, 10.0, 0.008)
+    offsets = np.array([pushed.offset("main", float(s)) for s in t])
+    size = np.linalg.norm(offsets, axis=1)
+    assert size.max() <= 0.01 + 1e-12 and size.max() > 0.003
+    assert (size == 0).mean() > 0.2  # between pushes the expert's target goes through as is
+    assert np.abs(np.diff(size)).max() < 0.01 * 0.008 / PushedTargets.RAMP_IN_S + 1e-9
+    with pytest.raises(ConfigError, match="--push"):
+        SimRecordConfig(push_m=0.5)
+
+
+def test_the_robot_gets_the_pushed_target_the_caller_keeps_its_own() -> None:
+    from tactar.sim import open_episode
+
+    with open_episode("wipe", seed=5, tactile=False, tactile_images=False, cameras=False) as ep:
+        robot = ep.robot
+        pushed = PushedTargets(robot, max_m=0.01, every_s=0.3, rng=np.random.default_rng(1))
+        home = robot.get_state("main").T_world_tcp
+        seen, pushes = [], []
+        for _ in range(400):
+            push = pushed.offset("main", robot.time_s)  # what set_tcp_target adds now
+            pushes.append(np.linalg.norm(push))
+            pushed.set_tcp_target("main", home)
+            target = robot.get_state("main").T_world_target
+            assert target is not None
+            seen.append(np.linalg.norm(target.position - home.position - push))
+            robot.step()
+            assert pushed.time_s == robot.time_s  # everything else passes through
+    assert max(pushes) > 0.003  # it was pushed (400 ticks of 8 ms, a push every 0.3 s)
+    assert max(seen) < 1e-9  # exactly the expert's target plus the push of that moment
