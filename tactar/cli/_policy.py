@@ -51,8 +51,8 @@ def register(app: typer.Typer) -> None:
         trajectory: Annotated[str, typer.Option(
             help="actions relative to the TCP at the last observation, or absolute (ablation)")
         ] = "relative",
-        tokenizer_epochs: Annotated[int, typer.Option(help="stage 1 epochs")] = 300,
-        diffusion_epochs: Annotated[int, typer.Option(help="stage 2 epochs")] = 300,
+        tokenizer_epochs: Annotated[int, typer.Option(help="stage 1 epochs")] = 100,
+        diffusion_epochs: Annotated[int, typer.Option(help="stage 2 epochs")] = 200,
         batch_size: Annotated[int, typer.Option(help="windows per batch")] = 64,
         horizon: Annotated[int, typer.Option(help="action chunk, steps")] = 32,
         latent_dim: Annotated[int, typer.Option(help="latent action dimension")] = 8,

@@ -104,6 +104,9 @@ def register(app: typer.Typer) -> None:
         if through_server:
             if not scripted:
                 raise ConfigError("--through-server needs the scripted expert (--scripted)")
+            if push:
+                raise ConfigError("--push pushes the simulated expert's own targets; "
+                                  "--through-server records what the server's clutch sends")
             _record_through_server(task, episodes, out, seed, variation, seconds, cameras,
                                    as_json)
             return

@@ -79,8 +79,8 @@ class TrainConfig:
     objects: bool = True
     window: WindowSpec = field(default_factory=WindowSpec)
     model: ModelConfig = field(default_factory=ModelConfig)
-    tokenizer_epochs: int = 300
-    diffusion_epochs: int = 300
+    tokenizer_epochs: int = 100
+    diffusion_epochs: int = 200
     batch_size: int = 64
     tokenizer_lr: float = 1e-3
     diffusion_lr: float = 3e-4

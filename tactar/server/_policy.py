@@ -168,7 +168,7 @@ class LivePolicy:
         """Why the policy stopped (the arms hold until the operator takes over), or None."""
         self._taken: dict[str, bool] = dict.fromkeys(self.arms, False)
         self.planner = PlannerProcess(path)
-        self._asked: dict[int, list[Any]] = {}  # plan request -> the window it samples
+        self._asked: tuple[int, list[Any]] | None = None  # the request in flight, its window
         self._request_id = 0
         self._epoch = 0  # a plan asked for before a hand-back (or resume) is not used
         self._have_chunk = False
@@ -339,16 +339,17 @@ class LivePolicy:
         self._request_id += 1
         window = self.policy.window()
         if self.planner.submit(window, (self._request_id, self._step, self._epoch)):
-            self._asked = {self._request_id: window}
+            self._asked = (self._request_id, window)
 
     def _take_result(self) -> None:
         result: PlanResult | None = self.planner.poll()  # PlannerError -> stop, hold
         if result is None:
             return
         request, asked_at, epoch = result.tag
-        window = self._asked.pop(request, None)
-        if window is None or epoch != self._epoch:  # sampled before the operator moved it
-            return
+        asked, self._asked = self._asked, None
+        if asked is None or asked[0] != request or epoch != self._epoch:
+            return  # not the window asked for, or sampled before the operator moved the arm
+        window = asked[1]
         if not np.all(np.isfinite(result.latent)) or not all(
                 np.all(np.isfinite(v)) for v in result.preview.values()):
             raise FloatingPointError("the policy produced a non-finite plan")

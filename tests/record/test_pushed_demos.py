@@ -77,3 +77,23 @@ def test_the_robot_gets_the_pushed_target_the_caller_keeps_its_own() -> None:
             assert pushed.time_s == robot.time_s  # everything else passes through
     assert max(pushes) > 0.003  # it was pushed (400 ticks of 8 ms, a push every 0.3 s)
     assert max(seen) < 1e-9  # exactly the expert's target plus the push of that moment
+
+
+def test_record_push_from_the_command_line(tmp_path: Path) -> None:
+    import subprocess
+
+    from tactar.record import load_episode
+    from tests.conftest import tactar_command
+
+    out = tmp_path / "rec"
+    args = [*tactar_command(), "record", "--sim", "--task", "wipe", "--seconds", "1",
+            "--no-cameras", "--no-tactile-images", "--out", str(out)]
+    done = subprocess.run([*args, "--push", "0.01"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    (episode,) = sorted(out.glob("*.mcap"))
+    meta = load_episode(episode, images=False).metadata
+    assert meta["push_m"] == 0.01 and meta["source"] == "sim"
+    bad = subprocess.run([*args, "--push", "0.5"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--push must be within" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    assert sorted(out.glob("*.mcap")) == [episode]  # nothing recorded
