@@ -68,7 +68,7 @@ class SimRecordConfig:
         if not (0.0 <= self.push_m <= 0.03):
             raise ConfigError(f"--push must be within 0 .. 0.03 m, got {self.push_m}")
         if not self.push_every_s > 0:
-            raise ConfigError(f"--push-every must be > 0 s, got {self.push_every_s}")
+            raise ConfigError(f"push_every_s must be > 0 s, got {self.push_every_s}")
         if self.episodes < 1:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
         if self.seconds is not None and not (np.isfinite(self.seconds) and self.seconds > 0):
