@@ -28,7 +28,7 @@ def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> 
 
     reference_us = machine_reference_us()
     run_dir = Path(checkpoint)
-    policy = RDPPolicy.load(run_dir / "policy.pt" if run_dir.is_dir() else run_dir)
+    policy = RDPPolicy.load(run_dir)  # a RUN folder or its policy.pt
     task = task or policy.meta.training.get("task") or "wipe"
     with tempfile.TemporaryDirectory(prefix="tactar-bench-policy-") as tmp:
         settings = ServeSettings(

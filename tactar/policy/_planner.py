@@ -1,6 +1,7 @@
 """The slow policy in a process of its own, so its sampling never holds the interpreter
-lock that the fast loop, the physics and the server need (on 2 cores a planner thread made
-the fast loop's period p99 5 ms; the loop has to keep it within 2 ms).
+lock that the fast loop, the physics and the server need, and runs at a lower priority than
+they do. (On its own this did not bring the fast loop's period error p99 under 2 ms on 2
+cores: that took real-time priority for the loop, see ``tactar.server._policy``.)
 
 The process loads the same checkpoint, samples one window at a time and answers with plain
 numbers: the latent chunk, the preview of where it takes each TCP, the time it took. The

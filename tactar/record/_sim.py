@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any, cast
 import numpy as np
 
 from tactar.errors import ConfigError
+from tactar.geometry import Transform
 from tactar.record._hooks import RecordingRobot
 from tactar.record._recorder import EpisodeInfo, Recorder, RecorderConfig, SensorInfo
 from tactar.schema import stream_name
@@ -183,9 +184,7 @@ class PushedTargets:
         self._next[arm] = t_s + float(self.rng.exponential(self.every_s))
         return np.zeros(3)
 
-    def set_tcp_target(self, arm: str, T_world_target: Any) -> Any:
-        from tactar.geometry import Transform
-
+    def set_tcp_target(self, arm: str, T_world_target: Transform) -> Transform | None:
         push = self.offset(arm, float(self.robot.time_s))
         pushed = Transform(position=np.asarray(T_world_target.position) + push,
                            quat_wxyz=T_world_target.quat_wxyz)

@@ -64,7 +64,7 @@ def test_the_policy_drives_the_arm_and_its_plans_reach_the_page(policy_server) -
     assert np.linalg.norm(tcp(srv) - start) > 0.005, "the arm moved with no controller input"
     stats = srv.core.policy.stats
     assert stats.plans >= 2 and stats.steps > 20
-    # the fast loop kept stepping while the slow policy planned on its own thread
+    # the fast loop kept stepping while the slow policy planned in its own process
     assert any(stats.planning_steps), "no fast step ran while a plan was being sampled"
 
 
