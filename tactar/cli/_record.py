@@ -187,7 +187,8 @@ def register(app: typer.Typer) -> None:
     @recordings.command("show")
     def show(
         file: Annotated[Path, typer.Argument(help="an episode .mcap")],
-        plot: Annotated[Path | None, typer.Option(help="PNG of the force stability plot")] = None,
+        plot: Annotated[Path | None, typer.Option(
+            help="PNG of the force stability plot [default: beside FILE]")] = None,
         no_plot: Annotated[bool, typer.Option("--no-plot", help="skip the plot")] = False,
         arm: Annotated[str | None, typer.Option(help="arm for the force analysis")] = None,
         window: Annotated[int, typer.Option(help="rolling window, steps")] = 10,
@@ -205,7 +206,7 @@ def register(app: typer.Typer) -> None:
         stab = force_stability(ep, arm, rate_hz=rate, window=window)
         out_png = None
         if not no_plot:
-            out_png = plot or Path(
+            out_png = plot or file.with_name(  # beside the episode, not in the cwd
                 f"{file.name.removesuffix('.part').removesuffix('.mcap')}_force_std.png"
             )
             plot_force_stability(stab, out_png, title=f"{file.name} ({ep.task}, {ep.label})")

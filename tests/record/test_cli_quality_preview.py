@@ -63,6 +63,15 @@ def test_cli_list_show_export(folder: Path, tmp_path: Path) -> None:
     assert facts["task"] == "peel" and facts["label"] == "success"
     assert facts["force_rolling_std"]["window_steps"] == 10
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # without --plot the figure goes beside the episode, not into the working directory
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    episode = next(folder.glob("*.mcap"))
+    assert _run("recordings", "show", str(episode), cwd=cwd).returncode == 0
+    assert list(cwd.iterdir()) == []
+    beside = episode.with_name(f"{name}_force_std.png")
+    assert beside.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    beside.unlink()
     out = tmp_path / "x.zarr"
     exported = _run("export", str(folder), "--to", "zarr", "--out", str(out), "--no-progress")
     assert exported.returncode == 0, exported.stderr

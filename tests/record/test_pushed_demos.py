@@ -97,3 +97,32 @@ def test_record_push_from_the_command_line(tmp_path: Path) -> None:
     assert bad.returncode == 2 and "--push must be within" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
     assert sorted(out.glob("*.mcap")) == [episode]  # nothing recorded
+
+
+def test_pushed_wipe_demonstrations_have_no_timed_pause_before_the_contact(
+        tmp_path: Path) -> None:
+    """A wait that a timer ends is invisible to a policy: trained on demonstrations where the
+    expert stood still for up to 1.5 s at a waypoint (a push kept the arm off it), wipe
+    policies stood there for 5 s and never reached the vase in time."""
+    from tactar.record import load_episode
+
+    rec = tmp_path / "rec"
+    record_sim_episodes(SimRecordConfig(task="wipe", episodes=2, out_dir=rec, seed=10,
+                                        cameras=False, tactile=False, push_m=0.008))
+    for path in sorted(rec.glob("*.mcap")):
+        arm = load_episode(path, images=False).arms["main"]
+        t = (np.asarray(arm.time_ns) - arm.time_ns[0]) / 1e9
+        p = np.asarray(arm.position_m)
+        width = np.asarray(arm.gripper_width_m)
+        touching = np.flatnonzero(-np.asarray(arm.wrench_tcp)[:, 2] > 2.0)
+        assert len(touching), "the expert never touched the vase"
+        closing = np.flatnonzero(np.abs(np.diff(width[:touching[0]])) > 1e-4)
+        grasped = closing[-1] + 1  # the fingers have stopped on the eraser
+        speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)
+        moving = speed[grasped:touching[0]] > 0.005
+        still = longest = 0
+        for m in moving:
+            still = 0 if m else still + 1
+            longest = max(longest, still)
+        assert longest * np.median(np.diff(t)) < 0.4, (path.name, longest)
+        assert t[touching[0]] < 4.0  # lift, move over, 2.5 cm at 2 cm/s

@@ -212,9 +212,19 @@ class Commander:
         self.cmd[arm] = accepted if accepted is not None else self.robot.get_state(arm).T_world_tcp
 
     def move_to(
-        self, targets: dict[str, Transform], *, speed_m_s: float = 0.15, tol_m: float = 0.003
+        self,
+        targets: dict[str, Transform],
+        *,
+        speed_m_s: float = 0.15,
+        tol_m: float = 0.003,
+        settle_s: float = 1.5,
     ) -> Iterator[None]:
-        """Straight-line moves of each arm's target to ``targets`` (all arms in step)."""
+        """Straight-line moves of each arm's target to ``targets`` (all arms in step), then
+        up to ``settle_s`` of waiting until every TCP is within ``tol_m`` of its target.
+
+        A wait ended by a timer is a phase a policy cannot see (the arm stands still for a
+        varying time, longest when a DART push holds it off the target): moves that the
+        next one continues from should not settle (``settle_s=0``)."""
         start = {a: self.cmd[a] for a in targets}
         dist = max(
             float(np.linalg.norm(T.position - start[a].position)) for a, T in targets.items()
@@ -226,7 +236,7 @@ class Commander:
             for a, T in targets.items():
                 self.send(a, interpolate(start[a], T, s))
             yield
-        for _ in range(round(1.5 / self.dt)):  # settle
+        for _ in range(round(settle_s / self.dt)):
             if all(
                 np.linalg.norm(self.robot.get_state(a).T_world_tcp.position - T.position) < tol_m
                 for a, T in targets.items()

@@ -205,7 +205,7 @@ class LiftTask(SimTask):
         up = {
             a: pose((CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M + 0.02), R_LIFT) for a, s in SIDES.items()
         }
-        yield from cmd.move_to(up, speed_m_s=0.1)
+        yield from cmd.move_to(up, speed_m_s=0.1, settle_s=0.0)  # no timed waits
         cup = self.cup_pos
         near = {
             a: pose(
@@ -218,7 +218,7 @@ class LiftTask(SimTask):
             )
             for a, s in SIDES.items()
         }
-        yield from cmd.move_to(near, speed_m_s=0.1)
+        yield from cmd.move_to(near, speed_m_s=0.1, settle_s=0.0)
         yield from self._clamp_and_lift(cmd, robot)
 
     def _clamp_and_lift(self, cmd: Commander, robot: SimRobot) -> Iterator[None]:

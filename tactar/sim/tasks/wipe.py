@@ -43,9 +43,10 @@ MARK_ARC_RAD = math.radians(40.0)
 ERASER_HALF_M = (0.02, 0.014)  # eraser face half extents (tool x, y)
 ERASE_DEPTH_M = 0.004  # a mark counts as under the face within this distance of its plane
 FORCE_BAND_N = (2.0, 20.0)
-TARGET_FORCE_N = 6.0
+TARGET_FORCE_N = 8.0  # the middle of the band: margin to lose contact and to slip in the grasp
 GRASP_FORCE_N = 25.0
 FORCE_GAIN_M_PER_NS = 0.002  # standoff rate per N of force error
+APPROACH_STANDOFF_M = 0.025  # where the slow (2 cm/s) approach to the surface starts
 PASSES = 1
 
 
@@ -186,16 +187,18 @@ class WipeTask(SimTask):
         cmd = Commander(robot)
         yield from cmd.grasp(("main",), force_n=GRASP_FORCE_N)
         lift = pose(TOOL_START + np.array([0.0, 0.0, 0.08]))
-        yield from cmd.move_to({"main": lift}, speed_m_s=0.2)
+        # no waits between the moves: every phase shows in the arm's motion (see move_to)
+        yield from cmd.move_to({"main": lift}, speed_m_s=0.2, settle_s=0.0)
         phi0 = MARK_ARC_RAD + math.radians(8)  # start on the robot's -y side of the arc
-        yield from cmd.move_to({"main": self.surface_pose(phi0, 0.04)}, speed_m_s=0.2)
+        start = self.surface_pose(phi0, APPROACH_STANDOFF_M)
+        yield from cmd.move_to({"main": start}, speed_m_s=0.2, settle_s=0.0)
         yield from self._wipe(cmd, robot, phi0)
 
     def _wipe(self, cmd: Commander, robot: SimRobot, phi0: float) -> Iterator[None]:
         """Sweep the arc once from ``phi0`` to ``-phi0``, regulating the normal force from the
         TCP wrench. One pass erases the stroke; its phase is then where the eraser is on the
         arc (a back-and-forth wipe's pass count would be invisible to a policy)."""
-        standoff = 0.04
+        standoff = APPROACH_STANDOFF_M
         phi = phi0
         direction = -1.0
         passes = 0
