@@ -54,6 +54,7 @@ class LearningLoad:
         out: results folder (reused: finished parts are not redone).
         demos: scripted demonstrations per task (seeds 0 .. demos - 1).
         push_m: DART-style pushes of the expert's targets (``tactar record --push``).
+        push_in_contact: "any" or "across" (``tactar record --push-in-contact``).
         seeds: evaluation episodes per variant and variation (seeds 1000 ...).
         variants: keys of :data:`VARIANTS`.
         variations: the test-time perturbations.
@@ -66,6 +67,7 @@ class LearningLoad:
     out: Path = Path("results")
     demos: int = 20
     push_m: float = 0.008
+    push_in_contact: str = "any"
     seeds: int = 10
     variants: tuple[str, ...] = tuple(VARIANTS)
     variations: tuple[str, ...] = VARIATION_NAMES
@@ -94,7 +96,8 @@ def _demos(task: str, load: LearningLoad, folder: Path) -> Path:
     if len(done) < load.demos:
         record_sim_episodes(SimRecordConfig(
             task=task, episodes=load.demos - len(done), seed=len(done), out_dir=rec,
-            cameras=load.cameras, tactile_images=False, push_m=load.push_m))
+            cameras=load.cameras, tactile_images=False, push_m=load.push_m,
+            push_in_contact=load.push_in_contact))
     return rec
 
 
@@ -144,7 +147,9 @@ def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, 
               load: LearningLoad) -> str:
     lines = [f"Mean +- std of the task score over {load.seeds} unseen seeds (1000 and up); "
              f"{load.demos} scripted demonstrations per task"
-             + (f" (pushed by up to {load.push_m * 1000:g} mm)" if load.push_m else "") + ", "
+             + (f" (pushed by up to {load.push_m * 1000:g} mm"
+                + (", only across the tool in contact" if load.push_in_contact == "across" else "")
+                + ")" if load.push_m else "") + ", "
              f"{load.tokenizer_epochs} + {load.diffusion_epochs} epochs, "
              f"U-Net {','.join(map(str, load.unet_dims))}, "
              f"{'with' if load.cameras else 'without'} the wrist camera.", ""]

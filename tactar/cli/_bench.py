@@ -92,6 +92,8 @@ def register(app: typer.Typer) -> None:
         demos: Annotated[int, typer.Option(help="scripted demonstrations per task")] = 20,
         push: Annotated[float, typer.Option(
             help="DART-style pushes of the expert's targets, up to this many m")] = 0.008,
+        push_in_contact: Annotated[str, typer.Option(
+            help="any, or across: no push along the pressing tool's axis")] = "any",
         seeds: Annotated[int, typer.Option(help="evaluation seeds per table cell")] = 10,
         variants: Annotated[str, typer.Option(
             help="rdp,dp,rdp-symmetric,rdp-force,rdp-absolute")] = "rdp,dp,rdp-symmetric,"
@@ -117,6 +119,7 @@ def register(app: typer.Typer) -> None:
 
         load = LearningLoad(
             tasks=split(tasks), out=Path(out), demos=demos, push_m=push, seeds=seeds,
+            push_in_contact=push_in_contact,
             variants=split(variants), variations=split(variations),
             tokenizer_epochs=tokenizer_epochs, diffusion_epochs=diffusion_epochs,
             unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras, device=device)

@@ -90,6 +90,9 @@ def register(app: typer.Typer) -> None:
         push: Annotated[float, typer.Option(
             help="push the expert's targets by up to this many m now and then; the recorded "
                  "commands are the expert's corrections (DART-style demonstrations)")] = 0.0,
+        push_in_contact: Annotated[str, typer.Option(
+            help="any, or across: while the tool presses on something, no push along its "
+                 "axis (into or off the surface)")] = "any",
         as_json: JsonOpt = False,
     ) -> None:
         """Record scripted demonstrations in the simulator (headless).
@@ -131,6 +134,7 @@ def register(app: typer.Typer) -> None:
                 cameras=cameras,
                 tactile_images=tactile_images,
                 push_m=push,
+                push_in_contact=push_in_contact,
             ),
             on_episode=done,
         )

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from tactar.sim import SimRobot
 
 log = logging.getLogger("tactar.record")
+PUSH_IN_CONTACT = ("any", "across")
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,10 @@ class SimRecordConfig:
             demonstrations (see :class:`PushedTargets`); the recorded commands are the
             expert's own, so the data shows how it brings the arm back.
         push_every_s: mean time between pushes.
+        push_in_contact: "any" (pushes in every direction all the time) or "across" (while
+            the arm's TCP force is above 1 N, no push along the tool's axis: a push into or
+            off the surface fights the expert's force regulation, whose answer then shows
+            in the data as a policy's reason to lift off).
     """
 
     task: str = "wipe"
@@ -64,10 +69,14 @@ class SimRecordConfig:
     success_score: float = 1.0
     push_m: float = 0.0
     push_every_s: float = 1.5
+    push_in_contact: str = "any"
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.push_m <= 0.03):
             raise ConfigError(f"--push must be within 0 .. 0.03 m, got {self.push_m}")
+        if self.push_in_contact not in PUSH_IN_CONTACT:
+            raise ConfigError(f"--push-in-contact must be one of {', '.join(PUSH_IN_CONTACT)}, "
+                              f"got {self.push_in_contact!r}")
         if not self.push_every_s > 0:
             raise ConfigError(f"push_every_s must be > 0 s, got {self.push_every_s}")
         if self.episodes < 1:
@@ -110,6 +119,7 @@ def record_sim_episodes(
                         "variation": config.variation,
                         "seed": seed,
                         "push_m": config.push_m,
+                        "push_in_contact": config.push_in_contact,
                         "robot": {"arms": list(robot.arm_names)},
                     }
                 )
@@ -118,7 +128,8 @@ def record_sim_episodes(
                 driven: Any = robot
                 if config.push_m > 0:
                     driven = PushedTargets(robot, max_m=config.push_m, every_s=config.push_every_s,
-                                           rng=np.random.default_rng([seed, 1]))
+                                           rng=np.random.default_rng([seed, 1]),
+                                           across_in_contact=config.push_in_contact == "across")
                 recording = RecordingRobot(driven, rec, source="expert")
                 expert = task.expert(cast("SimRobot", recording)) if config.scripted else None
                 drive = _ExpertDriver(expert, max(1, round(1.0 / (EXPERT_HZ * robot.control_dt_s))))
@@ -150,10 +161,12 @@ class PushedTargets:
     """
 
     RAMP_IN_S, HOLD_S, RAMP_OUT_S = 0.15, 0.25, 0.3
+    CONTACT_N = 1.0
 
     def __init__(self, robot: Any, *, max_m: float, every_s: float,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator, across_in_contact: bool = False) -> None:
         self.robot, self.max_m, self.every_s, self.rng = robot, max_m, every_s, rng
+        self.across_in_contact = across_in_contact
         self._push: dict[str, tuple[float, np.ndarray]] = {}  # arm -> (start s, vector)
         self._next: dict[str, float] = {}
 
@@ -186,6 +199,11 @@ class PushedTargets:
 
     def set_tcp_target(self, arm: str, T_world_target: Transform) -> Transform | None:
         push = self.offset(arm, float(self.robot.time_s))
+        if self.across_in_contact and push.any():
+            state = self.robot.get_state(arm)
+            if float(np.linalg.norm(state.wrench_tcp[:3])) > self.CONTACT_N:
+                axis = state.T_world_tcp.rotation[:, 2]  # the tool's axis, world frame
+                push = push - float(push @ axis) * axis
         pushed = Transform(position=np.asarray(T_world_target.position) + push,
                            quat_wxyz=T_world_target.quat_wxyz)
         return self.robot.set_tcp_target(arm, pushed)

@@ -20,7 +20,8 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
     args = [*tactar_command(), "bench", "learning", "--tasks", "peel", "--out", str(out),
             "--demos", "2", "--seeds", "1", "--variants", "rdp,dp",
             "--variations", "none,after-contact", "--tokenizer-epochs", "1",
-            "--diffusion-epochs", "1", "--unet-dims", "16,32", "--json"]
+            "--diffusion-epochs", "1", "--unet-dims", "16,32", "--push-in-contact", "across",
+            "--json"]
     p = subprocess.run(args, capture_output=True, text=True, timeout=500)
     assert p.returncode == 0, p.stdout + p.stderr
     result = json.loads(p.stdout.strip().splitlines()[-1])
@@ -32,6 +33,11 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
     assert "peel: RDP - DP after contact" in names
     table = (out / "results.md").read_text()
     assert "| rdp |" in table and "| dp |" in table and "after-contact" in table
+    assert "only across the tool in contact" in table
+    from tactar.record import load_episode
+
+    demo = load_episode(next((out / "peel" / "demos").glob("*.mcap")), images=False)
+    assert demo.metadata["push_in_contact"] == "across"
     assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
     stamp = (out / "peel" / "rdp" / "policy.pt").stat().st_mtime_ns
     again = subprocess.run(args, capture_output=True, text=True, timeout=300)

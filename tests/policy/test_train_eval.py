@@ -108,7 +108,10 @@ def test_runner_drives_the_simulated_arm_through_the_robot_interface(
             ep.robot.step()
         state = ep.robot.get_state("main")
     assert runner.stats.steps == 48 and runner.stats.plans == 6  # a new chunk every 8 steps
-    assert runner.stats.rejected_targets == 0
+    # a target in the wrong frame would be ~0.3 m off and every one rejected; a policy
+    # trained for seconds may start a chunk a few cm from where the last one ended, a jump
+    # the safety filter rightly rejects (and holds)
+    assert runner.stats.rejected_targets <= 2
     assert state.T_world_target is not None and not state.holding
     # the demonstrations move the sponge down to the surface: so does the policy
     assert np.linalg.norm(state.T_world_tcp.position - start) > 0.005

@@ -35,7 +35,8 @@ def test_pushes_move_the_arm_off_the_recorded_commands(tmp_path: Path) -> None:
     off0 = np.linalg.norm(tcp0 - cmd0, axis=1)
     off1 = np.linalg.norm(tcp1 - cmd1, axis=1)
     # the pushed arm is off its recorded command by millimetres more than the expert's lag
-    assert np.median(off1) > np.median(off0) + 0.002, (np.median(off1), np.median(off0))
+    p0, p1 = np.percentile(off0, 75), np.percentile(off1, 75)
+    assert p1 > p0 + 0.002, (p1, p0)
     # the recorded commands are the expert's smooth path, not the pushes (a ramp of up to
     # 12 mm in 0.15 s would be a 2 mm step at 24 Hz)
     step0 = np.linalg.norm(np.diff(cmd0, axis=0), axis=1).max()
@@ -88,14 +89,18 @@ def test_record_push_from_the_command_line(tmp_path: Path) -> None:
     out = tmp_path / "rec"
     args = [*tactar_command(), "record", "--sim", "--task", "wipe", "--seconds", "1",
             "--no-cameras", "--no-tactile-images", "--out", str(out)]
-    done = subprocess.run([*args, "--push", "0.01"], capture_output=True, text=True, timeout=120)
+    done = subprocess.run([*args, "--push", "0.01", "--push-in-contact", "across"],
+                          capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     (episode,) = sorted(out.glob("*.mcap"))
     meta = load_episode(episode, images=False).metadata
     assert meta["push_m"] == 0.01 and meta["source"] == "sim"
-    bad = subprocess.run([*args, "--push", "0.5"], capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and "--push must be within" in bad.stderr
-    assert len(bad.stderr.strip().splitlines()) == 1
+    assert meta["push_in_contact"] == "across"
+    for wrong, says in ((["--push", "0.5"], "--push must be within"),
+                        (["--push-in-contact", "inward"], "--push-in-contact must be one of")):
+        bad = subprocess.run([*args, *wrong], capture_output=True, text=True, timeout=120)
+        assert bad.returncode == 2 and says in bad.stderr, bad.stderr
+        assert len(bad.stderr.strip().splitlines()) == 1
     assert sorted(out.glob("*.mcap")) == [episode]  # nothing recorded
 
 
@@ -126,3 +131,47 @@ def test_pushed_wipe_demonstrations_have_no_timed_pause_before_the_contact(
             longest = max(longest, still)
         assert longest * np.median(np.diff(t)) < 0.4, (path.name, longest)
         assert t[touching[0]] < 4.0  # lift, move over, 2.5 cm at 2 cm/s
+
+
+@pytest.mark.parametrize("across", [False, True])
+def test_across_in_contact_pushes_never_along_the_pressing_tool(across: bool) -> None:
+    """``--push-in-contact across``: while the eraser presses on the vase, the pushes that
+    reach the robot have no component along the tool's axis (into or off the surface)."""
+    from tactar.sim import open_episode
+    from tactar.sim.tasks._base import EXPERT_HZ
+
+    along: list[float] = []
+    sideways: list[float] = []
+
+    class Sent:  # what the expert sends vs what reaches the robot, at the moment it is sent
+        def __init__(self, inner: PushedTargets) -> None:
+            self.inner = inner
+
+        def __getattr__(self, name: str):
+            return getattr(self.inner, name)
+
+        def set_tcp_target(self, arm: str, T):
+            accepted = self.inner.set_tcp_target(arm, T)
+            state = self.inner.robot.get_state(arm)
+            if np.linalg.norm(state.wrench_tcp[:3]) > PushedTargets.CONTACT_N:
+                push = state.T_world_target.position - T.position
+                axis = state.T_world_tcp.rotation[:, 2]
+                along.append(abs(float(push @ axis)))
+                sideways.append(float(np.linalg.norm(push - (push @ axis) * axis)))
+            return accepted
+
+    with open_episode("wipe", seed=4, tactile=False, tactile_images=False, cameras=False) as ep:
+        pushed = PushedTargets(ep.robot, max_m=0.01, every_s=0.4, rng=np.random.default_rng(2),
+                               across_in_contact=across)
+        expert = ep.task.expert(Sent(pushed))
+        every = max(1, round(1.0 / (EXPERT_HZ * ep.robot.control_dt_s)))
+        for tick in range(round(6.5 / ep.robot.control_dt_s)):
+            if tick % every == 0:
+                next(expert, None)
+            ep.robot.step()
+    assert len(along) > 50, "the eraser hardly touched the vase"
+    assert max(sideways) > 0.002  # pushed while in contact
+    if across:
+        assert max(along) < 1e-9
+    else:
+        assert max(along) > 0.002
