@@ -157,7 +157,9 @@ class PushedTargets:
     in a random direction (ramped in over 0.15 s, held 0.25 s, ramped out over 0.3 s) on its
     way to the robot; the recorder above this wrapper writes the expert's own target, so the
     demonstrations show the arm off its path and the expert's command bringing it back (or,
-    in contact, the force it reacts to). Everything else is passed through.
+    in contact, the force it reacts to). With ``across_in_contact`` a push has no part along
+    the tool's axis while the TCP force is above ``CONTACT_N``. Everything else is passed
+    through.
     """
 
     RAMP_IN_S, HOLD_S, RAMP_OUT_S = 0.15, 0.25, 0.3
