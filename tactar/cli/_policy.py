@@ -120,6 +120,9 @@ def register(app: typer.Typer) -> None:
             help="actions of each chunk executed before re-planning [default: 3/4 of it]")] = None,
         latency_steps: Annotated[int, typer.Option(
             help="latency matching: first actions of a chunk skipped")] = 0,
+        crossfade_steps: Annotated[int, typer.Option(
+            help="steps over which a new chunk takes over from the rest of the last one "
+                 "(0: at once; at most chunk - execute steps)")] = 0,
         max_force: Annotated[float | None, typer.Option(
             help="safety stop above this TCP contact force, N (0: none)")] = 60.0,
         record: Annotated[Path | None, typer.Option(
@@ -134,6 +137,7 @@ def register(app: typer.Typer) -> None:
             checkpoint=checkpoint, task=task, episodes=episodes, seed=seed, variation=variation,
             seconds=seconds, device=device, record_dir=record,
             runner=RunnerConfig(execute_steps=execute_steps, latency_steps=latency_steps,
+                                crossfade_steps=crossfade_steps,
                                 max_contact_force_n=max_force or None),
         ))
         for e in r.episodes:

@@ -31,7 +31,7 @@ from tactar.policy._data import (
 from tactar.policy._diffusion import DiffusionConfig, LatentDiffusion
 from tactar.policy._tokenizer import AsymmetricTokenizer, TokenizerConfig
 from tactar.policy._vision import ImageEncoder
-from tactar.schema import Key, dataset_key
+from tactar.schema import Key, dataset_key, pose9_of, transform_of
 
 CHECKPOINT_FORMAT = "tactar-rdp/1"
 
@@ -247,6 +247,7 @@ class RDPPolicy:
         self._keep = (w.obs_steps - 1) * w.obs_stride + 1
         self._state: Any = None
         self._base: dict[str, NDArray[np.float32]] = {}
+        self._fade: _Fade | None = None
         self.plans = 0
 
     @classmethod
@@ -266,6 +267,7 @@ class RDPPolicy:
         self._history.clear()
         self._state = None
         self._base = {}
+        self._fade = None
 
     def observe(self, obs: Observation) -> None:
         missing = [k for k in (*self.features.proprio, *self.features.feedback)
@@ -326,16 +328,27 @@ class RDPPolicy:
                 for a in self.features.arms}
         return Plan(state=state, base=base, observation=latest)
 
-    def install(self, plan: Plan, *, skip: int = 0) -> None:
+    def install(self, plan: Plan, *, skip: int = 0, crossfade: int = 0) -> None:
         """Execute ``plan`` from now on, its first ``skip`` actions dropped (latency
-        matching: they are in the past when it arrives)."""
-        self._state, self._base = plan.state, plan.base
+        matching: they are in the past when it arrives).
+
+        ``crossfade``: over this many steps the actions go over linearly from the rest of
+        the chunk being executed to the new one (at most what is left of the old chunk).
+        Two chunks sampled a second apart need not agree where they overlap; without it
+        the target jumps by their difference at the switch, a jolt when the tool presses
+        on something.
+        """
+        fade = None
+        if crossfade > 0 and self._state is not None and self.steps_left > 0:
+            fade = _Fade(self._state, self._base, min(crossfade, self.steps_left))
+        self._state, self._base, self._fade = plan.state, plan.base, None
         self.plans += 1
         self.skip(skip)
+        self._fade = fade
 
-    def plan(self) -> None:
+    def plan(self, *, crossfade: int = 0) -> None:
         """Sample a latent chunk from the observation history (the slow policy)."""
-        self.install(self.sample())
+        self.install(self.sample(), crossfade=crossfade)
 
     @torch.no_grad()
     def preview(self, plan: Plan) -> dict[str, NDArray[np.float32]]:
@@ -371,17 +384,36 @@ class RDPPolicy:
         """
         if self._state is None or self.steps_left <= 0:
             raise RuntimeError("no plan left: call plan() first")
+        fb_t = None
+        if self.model.tokenizer is not None:
+            fb_t = self._feedback(obs if obs is not None else self._history[-1])
+        targets, self._state = self._decode(self._state, self._base, fb_t)
+        fade = self._fade
+        if fade is None:
+            return targets
+        old, fade.state = self._decode(fade.state, fade.base, fb_t)
+        fade.done += 1
+        w = fade.done / (fade.steps + 1)  # the new chunk's share, 1/(n+1) .. n/(n+1)
+        if fade.done >= fade.steps:
+            self._fade = None
+        return {arm: (_blend_pose9(old[arm][0], pose, w),
+                      (1.0 - w) * old[arm][1] + w * width)
+                for arm, (pose, width) in targets.items()}
+
+    def _decode(self, state: Any, base: dict[str, NDArray[np.float32]], fb_t: Tensor | None,
+                ) -> tuple[dict[str, tuple[NDArray[np.float32], float]], Any]:
+        """The next action of one chunk's decoder ``state`` as world targets, and the
+        state after it."""
         tokenizer = self.model.tokenizer
         if tokenizer is None:  # Diffusion Policy: the sampled chunk, open loop
-            action = self._state.actions[:, self._state.step]
-            self._state = _Chunk(self._state.actions, self._state.step + 1)
+            action = state.actions[:, state.step]
+            state = _Chunk(state.actions, state.step + 1)
         else:
-            fb_t = self._feedback(obs if obs is not None else self._history[-1])
-            action, self._state = tokenizer.step(self._state, fb_t)
+            action, state = tokenizer.step(state, fb_t)
         a = self.meta.action_norm.inverse(action[0].cpu().numpy())
         if not np.all(np.isfinite(a)):
             raise FloatingPointError("the policy produced a non-finite action")
-        return action_to_targets(a, self._base, self.features, relative=self.meta.window.relative)
+        return action_to_targets(a, base, self.features, relative=self.meta.window.relative), state
 
     def _feedback(self, obs: Observation) -> Tensor | None:
         """The fast policy's (1, F) normalised feedback row from ``obs`` (None without)."""
@@ -394,8 +426,10 @@ class RDPPolicy:
     def skip(self, steps: int) -> None:
         """Latency matching: drop the first ``steps`` actions of the chunk, fed the latest
         feedback (they are already in the past when the plan arrives)."""
+        fade, self._fade = self._fade, None  # the skipped actions are the new chunk's alone
         for _ in range(min(steps, max(0, self.steps_left - 1))):
             self.act()
+        self._fade = fade
 
 
 @dataclass(frozen=True)
@@ -414,3 +448,20 @@ class _Chunk:
 
     actions: Tensor
     step: int
+
+
+@dataclass
+class _Fade:
+    """The rest of the previous chunk while a new one fades in: its decoder state, the
+    TCP poses it is anchored to, the crossfade's length and the steps of it done."""
+
+    state: Any
+    base: dict[str, NDArray[np.float32]]
+    steps: int
+    done: int = 0
+
+
+def _blend_pose9(a: NDArray[np.float32], b: NDArray[np.float32], w: float) -> NDArray[np.float32]:
+    """``(1 - w) a + w b`` of two pose9s, its rotation re-orthonormalised."""
+    mixed = (1.0 - w) * np.asarray(a, np.float64) + w * np.asarray(b, np.float64)
+    return pose9_of(transform_of(mixed)).astype(np.float32)

@@ -47,6 +47,9 @@ class RunnerConfig:
             rate / execute_steps: 24 of 32 at 24 Hz = 1 Hz); None = three quarters of the chunk.
         latency_steps: latency matching: the first actions of a new chunk that are already
             past when it arrives (inference + transport time x rate) are skipped.
+        crossfade_steps: steps over which the actions go over from the rest of the old
+            chunk to the new one (:meth:`RDPPolicy.install`), at most what is left of a
+            chunk (chunk - execute_steps); 0 = switch at once.
         gripper_max_force_n: force limit of gripper closing.
         max_contact_force_n: safety stop: when the measured TCP force of any arm exceeds
             this, every arm holds and the runner stops acting (None: no limit).
@@ -54,6 +57,7 @@ class RunnerConfig:
 
     execute_steps: int | None = None
     latency_steps: int = 0
+    crossfade_steps: int = 0
     gripper_max_force_n: float = 25.0
     max_contact_force_n: float | None = 60.0
 
@@ -79,6 +83,11 @@ class PolicyRunner:
             raise InputError(f"execute_steps must be in 1..{policy.horizon} (the chunk)")
         if not 0 <= self.config.latency_steps < self.execute_steps:
             raise InputError(f"latency_steps must be in 0..{self.execute_steps - 1}")
+        left = policy.horizon - self.execute_steps
+        self.crossfade_steps = self.config.crossfade_steps
+        if not 0 <= self.crossfade_steps <= left:
+            raise InputError(f"crossfade_steps must be in 0..{left} (what is left of a chunk "
+                             f"after execute_steps {self.execute_steps})")
         missing = [a for a in policy.features.arms if a not in robot.arm_names]
         if missing:
             raise InputError(
@@ -151,7 +160,7 @@ class PolicyRunner:
         self.policy.observe(obs)
         if self.policy.steps_left == 0 or self._executed >= self.execute_steps:
             t0 = time.perf_counter()
-            self.policy.plan()
+            self.policy.plan(crossfade=self.crossfade_steps)
             self.policy.skip(cfg.latency_steps)
             self.stats.plan_ms.append((time.perf_counter() - t0) * 1e3)
             self.stats.plans += 1

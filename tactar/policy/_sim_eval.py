@@ -30,8 +30,9 @@ class EvalConfig:
     Attributes:
         checkpoint: ``policy.pt`` or the training folder.
         task: simulated task; None = the task the training data was recorded on.
-        episodes: number of episodes; episode k uses seed ``seed + k`` (unseen in training
-            when the demonstrations used seeds below it).
+        episodes: number of episodes; episode k uses seed ``seed + k`` for the scene and
+            the diffusion's noise (unseen in training when the demonstrations used seeds
+            below it; one seed's rollout is the same whichever episodes ran before it).
         seed: first seed.
         variation: "none", "before-contact" or "after-contact".
         seconds: simulated seconds per episode (None: the task's default).
@@ -153,6 +154,7 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
                 raise InputError(f"the {task} scene has no {', '.join(absent)} "
                                  "that the policy was trained with")
             policy.reset()
+            policy.generator.manual_seed(seed)  # one seed, one rollout, whatever ran before
             readings = _SimReadings(sensors, cameras, ep.task)
             score, stats = _run_episode(ep, policy, readings, config, seed)
             scores.append(score)

@@ -358,7 +358,7 @@ class LivePolicy:
             self._request()
             return
         plan = self.policy.plan_from(result.latent, window)
-        self.policy.install(plan, skip=late)
+        self.policy.install(plan, skip=late, crossfade=self.runner.crossfade_steps)
         self._have_chunk = True
         self._executed = 0
         self.stats.plans += 1

@@ -26,7 +26,8 @@ def _contact_bodies(model: mujoco.MjModel, data: mujoco.MjData) -> NDArray[np.in
 def held_bodies(
     model: mujoco.MjModel, data: mujoco.MjData, finger_a: int, finger_b: int, arm_bodies: set[int]
 ) -> set[int]:
-    """Bodies in contact with both fingers (the grasped payload), world excluded."""
+    """Bodies in contact with both fingers (the grasped payload) and the bodies attached
+    below them, world excluded."""
     if data.ncon == 0:
         return set()
     bodies = _contact_bodies(model, data)
@@ -35,7 +36,18 @@ def held_bodies(
         rows = bodies[(bodies == finger).any(axis=1)]
         others = set(rows[rows != finger].tolist())
         touch.append({b for b in others if b != 0 and b not in arm_bodies})
-    return touch[0] & touch[1]
+    held = touch[0] & touch[1]
+    if not held:
+        return held
+    # a payload's jointed parts (a sponge's pad on its spring) are payload too
+    parents = model.body_parentid
+    for b in range(1, model.nbody):
+        a = int(parents[b])
+        while a != 0 and a not in held:
+            a = int(parents[a])
+        if a != 0:
+            held.add(b)
+    return held
 
 
 def contact_wrench(

@@ -85,6 +85,58 @@ def test_fast_policy_reacts_to_the_newest_tactile_reading(trained: TrainResult,
     assert a.steps_left == a.horizon - 2
 
 
+def test_a_crossfade_hands_over_from_the_rest_of_the_old_chunk(trained: TrainResult,
+                                                               wipe_zarr: Path) -> None:
+    replay = load_replay(wipe_zarr)
+    policy = RDPPolicy.load(trained.checkpoint, seed=4)
+    obs = _row_observation(replay, policy, 30)
+    policy.observe(obs)
+    old = policy.sample()
+    later = _row_observation(replay, policy, 90)  # another TCP pose: another anchor
+    policy.observe(later)
+    new = policy.sample()
+
+    def alone(plan, steps: int) -> list[tuple[np.ndarray, float]]:
+        p = RDPPolicy.load(trained.checkpoint)
+        p.install(plan)
+        return [p.act(later)["main"] for _ in range(steps)]
+
+    executed, fade = 5, 6
+    old_actions, new_actions = alone(old, executed + fade), alone(new, fade + 1)
+    policy.install(old)
+    for _ in range(executed):
+        policy.act(later)
+    policy.install(new, crossfade=fade)
+    assert policy.steps_left == policy.horizon  # the new chunk is the one executed
+    for k in range(fade):
+        pose, width = policy.act(later)["main"]
+        (p_old, w_old), (p_new, w_new) = old_actions[executed + k], new_actions[k]
+        share = (k + 1) / (fade + 1)
+        np.testing.assert_allclose(pose[:3], (1 - share) * p_old[:3] + share * p_new[:3],
+                                   atol=1e-6)
+        assert width == pytest.approx((1 - share) * w_old + share * w_new, abs=1e-6)
+        R = np.stack([pose[3:6], pose[6:9]])
+        np.testing.assert_allclose(R @ R.T, np.eye(2), atol=1e-5)  # still a rotation
+    # the crossfade is over: the new chunk alone
+    np.testing.assert_allclose(policy.act(later)["main"][0], new_actions[fade][0], atol=1e-6)
+    # the two chunks do disagree where they overlap (else the test shows nothing)
+    assert np.linalg.norm(old_actions[executed][0][:3] - new_actions[0][0][:3]) > 1e-3
+
+
+def test_a_crossfade_longer_than_what_is_left_of_a_chunk_is_refused(
+        trained: TrainResult) -> None:
+    from tactar.sim import open_episode
+
+    policy = RDPPolicy.load(trained.checkpoint)  # a chunk of 16
+    with open_episode("wipe", tactile=False, cameras=False) as ep:
+        runner = PolicyRunner(policy, ep.robot, _NoReadings(),
+                              RunnerConfig(execute_steps=12, crossfade_steps=4))
+        assert runner.crossfade_steps == 4
+        with pytest.raises(InputError, match=r"crossfade_steps must be in 0\.\.4"):
+            PolicyRunner(policy, ep.robot, _NoReadings(),
+                         RunnerConfig(execute_steps=12, crossfade_steps=5))
+
+
 def test_runner_drives_the_simulated_arm_through_the_robot_interface(
         trained: TrainResult) -> None:
     from tactar.policy._sim_eval import _SimReadings
@@ -224,6 +276,20 @@ def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
     bad = subprocess.run([*tactar_command(), "eval", str(tmp_path / "nothing")],
                          capture_output=True, text=True, timeout=120, check=False)
     assert bad.returncode == 2 and "no such checkpoint" in bad.stderr
+
+
+def test_one_seed_rolls_out_the_same_whatever_ran_before(trained: TrainResult) -> None:
+    from tactar.policy import EvalConfig, evaluate_in_sim
+
+    def rollouts(seed: int, episodes: int) -> list[tuple[float, int]]:
+        r = evaluate_in_sim(EvalConfig(
+            checkpoint=trained.checkpoint, task="wipe", episodes=episodes, seed=seed,
+            seconds=2.0, progress=False, runner=RunnerConfig(max_contact_force_n=None)))
+        return [(e.tcp_travel_m, e.plans) for e in r.episodes]
+
+    both = rollouts(1000, 2)
+    assert rollouts(1001, 1) == both[1:]  # the diffusion noise is seeded per episode too
+    assert both[0] != both[1]
 
 
 def test_policy_benchmark_reports_its_figures() -> None:

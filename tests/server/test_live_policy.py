@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -68,6 +69,31 @@ def test_the_policy_drives_the_arm_and_its_plans_reach_the_page(policy_server) -
     assert any(stats.planning_steps), "no fast step ran while a plan was being sampled"
 
 
+class SteadyController:
+    """Sends the controller's ``frame`` (``xr_frame`` options) at 60 Hz from its own thread,
+    as a headset does: the server's 200 ms deadman must not see the test's own waits."""
+
+    def __init__(self, ws: WsClient) -> None:
+        self.ws, self.frame = ws, {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> SteadyController:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        seq = 0
+        while not self._stop.is_set():
+            self.ws.send(xr_frame(seq, **self.frame))
+            seq += 1
+            time.sleep(1 / 60)
+
+
 def test_grip_takes_the_arm_over_and_release_hands_it_back(policy_server) -> None:
     srv = policy_server
     assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=30)
@@ -75,39 +101,21 @@ def test_grip_takes_the_arm_over_and_release_hands_it_back(policy_server) -> Non
         ws.send(hello())
         ws.next_json("welcome")
         ws.send('{"type": "command", "name": "start_episode"}')
-        seq = 0
-        for _ in range(5):  # the controller, grip released: the policy keeps the arm
-            ws.send(xr_frame(seq))
-            seq += 1
-            time.sleep(1 / 60)
-        assert arm_state(srv)["driver"] == "policy"
-        for attempt in range(2):
-            ws.send(xr_frame(seq, grip=True))
-            seq += 1
+        with SteadyController(ws) as hand:  # 60 Hz whatever the test waits on (deadman)
+            time.sleep(0.1)  # the controller, grip released: the policy keeps the arm
+            assert arm_state(srv)["driver"] == "policy"
+            hand.frame = {"grip": True}
             assert wait_for(lambda: arm_state(srv)["driver"] == "teleop")
             p0 = tcp(srv)
             for k in range(80):  # hand 3 cm to the left in local-floor: robot +y, then still
-                ws.send(xr_frame(seq, grip=True, dx=-0.03 * min(1.0, k / 30)))
-                seq += 1
+                hand.frame = {"grip": True, "dx": -0.03 * min(1.0, k / 30)}
                 time.sleep(1 / 60)
+            time.sleep(0.3)
             moved, fault = tcp(srv) - p0, arm_state(srv)["fault"]
-            if attempt == 0 and "no uplink" in fault:
-                # this test's own sender starved past the 200 ms deadman (the server held and
-                # stopped the policy, as it must): B resumes the policy, take it over again
-                ws.send(xr_frame(seq))
-                ws.send(xr_frame(seq + 1, buttons={"secondary": True}))
-                ws.send(xr_frame(seq + 2))
-                seq += 3
-                assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=10)
-                continue
-            break
-        assert moved[1] > 0.02 and fault == "", (moved, arm_state(srv))
-        for _ in range(5):  # release: the policy re-plans from here and drives again
-            ws.send(xr_frame(seq, dx=-0.03))
-            seq += 1
-            time.sleep(1 / 60)
-        assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=5)
-        time.sleep(0.5)
+            assert moved[1] > 0.02 and fault == "", (moved, arm_state(srv))
+            hand.frame = {"dx": -0.03}  # release: the policy re-plans from here, drives again
+            assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=5)
+            time.sleep(0.5)
         ws.send('{"type": "command", "name": "stop_episode"}')
         assert wait_for(lambda: len(srv.core.rig.recorder.saved) == 1, timeout_s=10)
     ep = load_episode(srv.core.rig.recorder.saved[0])

@@ -62,3 +62,66 @@ def test_bad_task_options_say_what_is_allowed() -> None:
         make_task("wipe", variation="sometimes")
     with pytest.raises(ConfigError, match="soft or hard"):
         make_task("lift", cup="glass")
+
+
+def test_the_wipe_sponge_gives_and_the_arm_feels_its_force() -> None:
+    """The eraser's pad is a spring: the expert presses it ~1 cm in for a mid-band force
+    (so a policy a few mm off stays in the band), and the force reaches the TCP wrench
+    through the pad, which is payload too."""
+    import numpy as np
+
+    from tactar.sim import open_episode
+    from tactar.sim.tasks._base import EXPERT_HZ, contact_normal_force
+    from tactar.sim.tasks.wipe import FORCE_BAND_N
+
+    with open_episode("wipe", seed=3, tactile=False, cameras=False) as ep:
+        robot, task = ep.robot, ep.task
+        expert = task.expert(robot)
+        every = max(1, round(1.0 / (EXPERT_HZ * robot.control_dt_s)))
+        pad = robot.model.joint("eraser_pad")
+        pressed: list[tuple[float, float, float]] = []
+        for k in range(round(task.default_seconds / robot.control_dt_s)):
+            if k % every == 0:
+                next(expert, None)
+            robot.step()
+            force, _ = contact_normal_force(robot, task._eraser, task._vase)
+            if FORCE_BAND_N[0] <= force <= FORCE_BAND_N[1]:
+                pressed.append((force, -robot.get_state("main").wrench_tcp[2],
+                                -robot.data.qpos[pad.qposadr[0]]))
+        assert task.score() == 1.0
+    force, felt, compression = np.asarray(pressed).T
+    assert len(pressed) > 100  # the sweep, ~2 s of ticks
+    assert np.median(compression) > 0.008  # ~1 cm of give at the regulated force
+    assert np.median(np.abs(felt - force) / force) < 0.25  # the arm feels the pad's force
+
+
+def test_the_lift_pads_give_and_each_arm_feels_its_clamp() -> None:
+    """Each handle's foam pad is a spring: at the expert's clamp force the pads are pressed
+    millimetres in (a few mm of error stay under the squeeze limit) and each arm's TCP
+    wrench carries its pad's clamp force."""
+    import numpy as np
+
+    from tactar.sim import open_episode
+    from tactar.sim.tasks._base import EXPERT_HZ
+
+    with open_episode("lift", seed=3, tactile=False, cameras=False) as ep:
+        robot, task = ep.robot, ep.task
+        expert = task.expert(robot)
+        every = max(1, round(1.0 / (EXPERT_HZ * robot.control_dt_s)))
+        pads = {a: robot.model.joint(f"pad_{a}").qposadr[0] for a in ("left", "right")}
+        clamped: list[tuple[float, float, float]] = []
+        for k in range(round(task.default_seconds / robot.control_dt_s)):
+            if k % every == 0:
+                next(expert, None)
+            robot.step()
+            forces = task.clamp_forces(robot)
+            for arm, force in forces.items():
+                if force > 0.5:
+                    st = robot.get_state(arm)
+                    felt = abs((st.T_world_tcp.rotation @ st.wrench_tcp[:3])[1])
+                    clamped.append((force, felt, -robot.data.qpos[pads[arm]]))
+        assert task.score() == 1.0
+    force, felt, compression = np.asarray(clamped).T
+    assert len(clamped) > 1000  # both arms through the lift and the hold
+    assert np.median(compression) > 0.003
+    assert np.median(np.abs(felt - force) / force) < 0.25

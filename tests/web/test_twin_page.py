@@ -190,7 +190,8 @@ def test_erased_marks_vanish_and_contact_is_felt_growing_with_force(page, task_s
     wait_for(page, f"tactar.twinElementCount() === {expected - 1}")
 
     # contact: close the gripper on the eraser and press it into its pedestal, deeper
-    # and deeper; the right controller (it drives "main") vibrates harder with the force
+    # and deeper (its sponge pad gives ~0.5 N/mm); the right controller (it drives "main")
+    # vibrates harder with the force
     assert page.evaluate(HAPTIC_STUB) >= 2
     gain = 0.5
     page.evaluate(f"tactar.setHaptics(true, {gain})")
@@ -200,7 +201,7 @@ def test_erased_marks_vanish_and_contact_is_felt_growing_with_force(page, task_s
     wait_for(page, "tactar.state().arms.main.engaged === true")
     forces = []
     for _ in range(8):
-        move_controller(page, "right", (0.0, -0.002, 0.0), steps=5)
+        move_controller(page, "right", (0.0, -0.003, 0.0), steps=5)
         time.sleep(0.4)
         forces.append(page.evaluate("tactar.state().arms.main.tcp_force_n"))
     set_button(page, "right", "squeeze", 0.0)

@@ -1,7 +1,8 @@
 """Bimanual lifting: two arms clamp a force-limited paper cup between handles and lift it.
 
 Each arm grasps a flat handle, fingers closing along world x (so the two hands, thin in
-that direction, fit side by side); the handles clamp the cup from both sides (world +-y) and
+that direction, fit side by side); the handles, foam-padded on the cup side (``PAD_*``),
+clamp the cup from both sides (world +-y) and
 lift it along a quarter-circle curve (up ``LIFT_HEIGHT_M``, forward ``LIFT_FORWARD_M``).
 The cup is squeezed when the clamp force (low-pass filtered over 20 ms) exceeds its
 ``squeeze_n`` (soft cup 4 N, hard cup 8 N). Score as in the paper: lifted along the curve
@@ -41,13 +42,19 @@ CUP_RADIUS_M = 0.035
 CUP_HALF_HEIGHT_M = 0.045
 CUP_MASS_KG = 0.03
 HANDLE_HALF_THICKNESS_M = 0.03  # keeps the two wrists ~13 cm apart
+# each handle's cup side is a foam pad on a spring: a few mm of position error change the
+# clamp force by a fraction of the squeeze limit (the rigid handle on the stiff arm: ~3 N/mm)
+PAD_THICKNESS_M = 0.01
+PAD_TRAVEL_M = 0.015
+PAD_STIFFNESS_N_PER_M = 250.0
+PAD_PRELOAD_M = 0.001
 HANDLE_Y_M = 0.15
 TCP_Z_M = 0.125  # grasp height of the handles (their lower ends 1.5 cm above the table)
 SQUEEZE_N = {"soft": 4.0, "hard": 8.0}
 LIFT_HEIGHT_M = 0.12
 LIFT_FORWARD_M = 0.06
 GRASP_FORCE_N = 20.0
-FORCE_GAIN_M_PER_NS = 0.006
+FORCE_GAIN_M_PER_NS = 0.015  # clamp gap rate per N of force error (0.27 s on the pads)
 SIDES = {"left": 1.0, "right": -1.0}  # world y of each arm's side
 # TCP pointing down, fingers closing along world x: TCP x = -world y, TCP y = -world x
 R_LIFT = R_DOWN @ np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
@@ -74,10 +81,24 @@ class LiftTask(SimTask):
         self.dropped = False
 
     def scene(self) -> SceneSpec:
-        handle = (
-            f'<geom class="object" type="box" size="{HANDLE_HALF_THICKNESS_M} 0.02 0.065" '
-            'pos="0 0 0.045" rgba="0.35 0.35 0.7 1" friction="1 0.02 0.002"/>'
-        )
+        def handle(arm: str) -> str:
+            """A flat handle with a foam pad on its cup side (tool x = world -y)."""
+            side = SIDES[arm]
+            half = PAD_THICKNESS_M / 2
+            return (
+                f'<geom class="object" type="box" size="{HANDLE_HALF_THICKNESS_M} 0.02 0.065" '
+                'pos="0 0 0.045" rgba="0.35 0.35 0.7 1" friction="1 0.02 0.002"/>'
+                f'<body name="pad_{arm}" pos="{side * HANDLE_HALF_THICKNESS_M:.4f} 0 0.07">'
+                f'<joint name="pad_{arm}" type="slide" axis="{side:g} 0 0" '
+                f'range="{-PAD_TRAVEL_M} 0" limited="true" stiffness="{PAD_STIFFNESS_N_PER_M}" '
+                f'springref="{PAD_PRELOAD_M}" damping="1.5"/>'
+                f'<inertial pos="{side * half:.4f} 0 0" mass="0.005" '
+                'diaginertia="1e-6 1e-6 1e-6"/>'
+                f'<geom class="object" type="box" size="{half:.4f} 0.02 0.04" '
+                f'pos="{side * half:.4f} 0 0" rgba="0.9 0.85 0.5 1" friction="1 0.02 0.002"/>'
+                "</body>"
+            )
+
         cup = (
             f'<body name="cup" pos="{CUP_POS[0]} {CUP_POS[1]} {CUP_POS[2]}">'
             '<freejoint name="cup"/>'
@@ -90,7 +111,7 @@ class LiftTask(SimTask):
             free_tool_xml(
                 f"handle_{arm}",
                 np.array([CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M]),
-                handle,
+                handle(arm),
                 mass_kg=0.05,
                 R=R_LIFT,
             )
@@ -117,7 +138,10 @@ class LiftTask(SimTask):
         self._cup_body = m.body("cup").id
         self.clips = [ToolClip(robot, f"handle_{arm}", arm) for arm in SIDES]
         self._cup = body_geoms(robot, "cup")
-        self._handles = {arm: body_geoms(robot, f"handle_{arm}") for arm in SIDES}
+        self._handles = {
+            arm: body_geoms(robot, f"handle_{arm}") | body_geoms(robot, f"pad_{arm}")
+            for arm in SIDES
+        }
         self._push: tuple[float, float, np.ndarray] | None = None
 
     @property

@@ -2,9 +2,10 @@
 
 The vase is a horizontal cylinder (axis along its body x, away from the robot) held by a
 mocap "hand". The stroke is a zig-zag of marks over the top arc (-40 .. 40 degrees about
-the axis); wiping it needs the eraser to stay normal to the curved surface. A mark is erased when
-the pressed eraser face passes over it while the total eraser-vase normal force is
-inside ``FORCE_BAND_N``. Score as in the paper: residue at
+the axis); wiping it needs the eraser to stay normal to the curved surface. The eraser is a
+sponge: a grasped handle and a pad on a spring (``PAD_*``), the give a real wiping tool has.
+A mark is erased when the pressed pad passes over it while the total eraser-vase normal
+force is inside ``FORCE_BAND_N``. Score as in the paper: residue at
 the demonstration level (<= 5 % of the marks) -> 1, minor residue (< 1/3) -> 0.5, else 0.
 """
 
@@ -35,7 +36,11 @@ from tactar.sim.tasks._base import (
 )
 
 TOOL_START = np.array([0.42, -0.22, 0.12])
-TOOL_LENGTH_M = 0.045  # TCP -> eraser face along TCP z
+TOOL_LENGTH_M = 0.045  # TCP -> eraser face along TCP z (the pad unpressed)
+PAD_THICKNESS_M = 0.012
+PAD_TRAVEL_M = 0.03  # how far the pad's spring gives before it bottoms out
+PAD_STIFFNESS_N_PER_M = 500.0  # a few mm of error change the force by ~1 N, not by 10
+PAD_PRELOAD_M = 0.003  # the spring holds the pad out with 1.5 N
 VASE_POS = np.array([0.52, 0.0, 0.17])
 VASE_RADIUS_M = 0.07
 N_MARKS = 30
@@ -45,7 +50,7 @@ ERASE_DEPTH_M = 0.004  # a mark counts as under the face within this distance of
 FORCE_BAND_N = (2.0, 20.0)
 TARGET_FORCE_N = 8.0  # the middle of the band: margin to lose contact and to slip in the grasp
 GRASP_FORCE_N = 25.0
-FORCE_GAIN_M_PER_NS = 0.002  # standoff rate per N of force error
+FORCE_GAIN_M_PER_NS = 0.006  # standoff rate per N of force error (0.33 s on the pad)
 APPROACH_STANDOFF_M = 0.025  # where the slow (2 cm/s) approach to the surface starts
 PASSES = 1
 
@@ -70,9 +75,21 @@ class WipeTask(SimTask):
         self.vase_yaw = float(self.rng.uniform(-0.15, 0.15))
 
     def scene(self) -> SceneSpec:
+        # a sponge eraser: a rigid handle (grasped) and a pad on a spring along the tool axis
+        pad_half = PAD_THICKNESS_M / 2
+        handle_half = (TOOL_LENGTH_M - PAD_THICKNESS_M + 0.025) / 2  # from 25 mm behind the TCP
         eraser = (
-            '<geom name="eraser" class="object" type="box" size="0.02 0.014 0.035" '
-            'pos="0 0 0.01" rgba="0.9 0.9 0.95 1" friction="0.6 0.01 0.001" solref="0.02 1"/>'
+            f'<geom name="eraser" class="object" type="box" size="0.02 0.014 {handle_half:.5f}" '
+            f'pos="0 0 {TOOL_LENGTH_M - PAD_THICKNESS_M - handle_half:.5f}" '
+            'rgba="0.9 0.9 0.95 1" friction="0.6 0.01 0.001" solref="0.02 1"/>'
+            f'<body name="eraser_pad" pos="0 0 {TOOL_LENGTH_M - PAD_THICKNESS_M:.5f}">'
+            f'<joint name="eraser_pad" type="slide" axis="0 0 1" range="{-PAD_TRAVEL_M} 0" '
+            f'limited="true" stiffness="{PAD_STIFFNESS_N_PER_M}" springref="{PAD_PRELOAD_M}" '
+            'damping="3"/>'
+            f'<inertial pos="0 0 {pad_half:.5f}" mass="0.005" diaginertia="1e-6 1e-6 1e-6"/>'
+            f'<geom name="eraser_pad" class="object" type="box" '
+            f'size="{ERASER_HALF_M[0]} {ERASER_HALF_M[1]} {pad_half:.5f}" pos="0 0 {pad_half:.5f}" '
+            'rgba="0.95 0.75 0.8 1" friction="0.6 0.01 0.001" solref="0.02 1"/></body>'
         )
         sites = "".join(
             f'<site name="mark{i}" pos="{p[0]:.5f} {p[1]:.5f} {p[2]:.5f}" size="0.004" '
@@ -97,10 +114,10 @@ class WipeTask(SimTask):
         robot.reset(tcp={"main": pose(TOOL_START)})
         q = (math.cos(self.vase_yaw / 2), 0.0, 0.0, math.sin(self.vase_yaw / 2))
         self.holder = Holder(robot, "vase", self.vase_pos, np.array(q))
-        self._eraser = body_geoms(robot, "eraser")
+        self._eraser = body_geoms(robot, "eraser") | body_geoms(robot, "eraser_pad")
         self._vase = body_geoms(robot, "vase")
         self._site0 = robot.model.site("mark0").id
-        self._eraser_body = robot.model.body("eraser").id
+        self._pad_body = robot.model.body("eraser_pad").id
         self.erased[:] = False
         robot.model.site_rgba[self._site0 : self._site0 + N_MARKS, 3] = 1.0
 
@@ -128,16 +145,14 @@ class WipeTask(SimTask):
         if force > 0.5 and self.first_contact_s is None:
             self.first_contact_s = t
         if points and FORCE_BAND_N[0] <= force <= FORCE_BAND_N[1]:
-            # marks under the pressed eraser face (tool frame: face at z = TOOL_LENGTH_M)
+            # marks under the pressed pad face (pad frame: face at z = PAD_THICKNESS_M)
             d = robot.data
-            T_tool = Transform(
-                position=d.xpos[self._eraser_body], quat_wxyz=d.xquat[self._eraser_body]
-            )
-            local = T_tool.inverse().apply(self.holder.T_world_object.apply(self.marks))
+            T_pad = Transform(position=d.xpos[self._pad_body], quat_wxyz=d.xquat[self._pad_body])
+            local = T_pad.inverse().apply(self.holder.T_world_object.apply(self.marks))
             under = (
                 (np.abs(local[:, 0]) <= ERASER_HALF_M[0])
                 & (np.abs(local[:, 1]) <= ERASER_HALF_M[1])
-                & (np.abs(local[:, 2] - TOOL_LENGTH_M) <= ERASE_DEPTH_M)
+                & (np.abs(local[:, 2] - PAD_THICKNESS_M) <= ERASE_DEPTH_M)
             )
             newly = under & ~self.erased
             for i in np.flatnonzero(newly):
@@ -220,7 +235,7 @@ class WipeTask(SimTask):
                 if abs(phi) >= phi0 and np.sign(phi) == direction:
                     direction = -direction
                     passes += 1
-            standoff = float(np.clip(standoff, -0.015, 0.05))
+            standoff = float(np.clip(standoff, -PAD_TRAVEL_M, 0.05))
             cmd.send("main", self.surface_pose(phi, standoff))
             yield
         yield from cmd.move_to({"main": self.surface_pose(phi, 0.05)}, speed_m_s=0.1)
