@@ -60,6 +60,8 @@ class LearningLoad:
         variations: the test-time perturbations.
         tokenizer_epochs / diffusion_epochs / batch_size / unet_dims: training.
         cameras: record and use the wrist camera.
+        anchors: per task, the tracked object its relative actions are anchored at
+            (``tactar train --anchor``) instead of the TCP, e.g. ``{"wipe": "vase"}``.
         device: torch device.
     """
 
@@ -77,6 +79,7 @@ class LearningLoad:
     unet_dims: tuple[int, ...] = (64, 128)
     horizon: int = 32
     cameras: bool = False
+    anchors: dict[str, str] = field(default_factory=dict)
     device: str = "cpu"
     progress: bool = True
 
@@ -110,7 +113,8 @@ def _dataset(rec: Path, folder: Path) -> Path:
     return data
 
 
-def _train(variant: str, data: Path, run: Path, load: LearningLoad) -> dict[str, Any]:
+def _train(task: str, variant: str, data: Path, run: Path, load: LearningLoad,
+           ) -> dict[str, Any]:
     from tactar.policy import ModelConfig, TrainConfig, WindowSpec, train_rdp
 
     done = run / "training.json"
@@ -119,7 +123,8 @@ def _train(variant: str, data: Path, run: Path, load: LearningLoad) -> dict[str,
     v = VARIANTS[variant]
     cfg = TrainConfig(
         dataset=data, out_dir=run, feedback=v.get("feedback", "auto"), cameras=load.cameras,
-        window=WindowSpec(horizon=load.horizon, relative=v.get("relative", True)),
+        window=WindowSpec(horizon=load.horizon, relative=v.get("relative", True),
+                          anchor=load.anchors.get(task) if v.get("relative", True) else None),
         model=ModelConfig(down_dims=load.unet_dims, policy=v.get("policy", "rdp"),
                           tokenizer=v.get("tokenizer", "asymmetric")),
         tokenizer_epochs=load.tokenizer_epochs, diffusion_epochs=load.diffusion_epochs,
@@ -152,7 +157,9 @@ def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, 
                 + ")" if load.push_m else "") + ", "
              f"{load.tokenizer_epochs} + {load.diffusion_epochs} epochs, "
              f"U-Net {','.join(map(str, load.unet_dims))}, "
-             f"{'with' if load.cameras else 'without'} the wrist camera.", ""]
+             f"{'with' if load.cameras else 'without'} the wrist camera"
+             + "".join(f"; {t}'s relative actions anchored at the {o}"
+                       for t, o in load.anchors.items() if t in load.tasks) + ".", ""]
     for task, rows in table.items():
         lines += [f"### {task}", "",
                   "| policy | " + " | ".join(load.variations) + " | training |",
@@ -210,7 +217,7 @@ def run(load: LearningLoad | None = None) -> BenchResult:
         table[task], trained[task] = {}, {}
         for variant in load.variants:
             run_dir = folder / variant
-            trained[task][variant] = _train(variant, data, run_dir, load)
+            trained[task][variant] = _train(task, variant, data, run_dir, load)
             table[task][variant] = {v: _evaluate(task, run_dir, v, load)
                                     for v in load.variations}
     out.mkdir(parents=True, exist_ok=True)

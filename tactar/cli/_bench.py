@@ -104,6 +104,9 @@ def register(app: typer.Typer) -> None:
         diffusion_epochs: Annotated[int, typer.Option(help="stage 2 epochs")] = 200,
         unet_dims: Annotated[str, typer.Option(help="U-Net widths")] = "64,128",
         cameras: Annotated[bool, typer.Option("--cameras/--no-cameras")] = False,
+        anchors: Annotated[str, typer.Option(
+            "--anchors", help="task=object pairs: relative actions anchored at a tracked "
+            "object instead of the TCP ('' for none)")] = "",
         device: Annotated[str, typer.Option(help="torch device")] = "cpu",
         as_json: JsonOpt = False,
     ) -> None:
@@ -113,16 +116,22 @@ def register(app: typer.Typer) -> None:
 
         from tactar.bench import print_result
         from tactar.bench.learning import LearningLoad, run
+        from tactar.errors import ConfigError
 
         def split(text: str) -> tuple[str, ...]:
             return tuple(x.strip() for x in text.split(",") if x.strip())
+
+        pairs = [p.partition("=") for p in split(anchors)]
+        if any(not t or not o for t, _, o in pairs):
+            raise ConfigError(f"--anchors must look like wipe=vase,lift=cup, got {anchors!r}")
 
         load = LearningLoad(
             tasks=split(tasks), out=Path(out), demos=demos, push_m=push, seeds=seeds,
             push_in_contact=push_in_contact,
             variants=split(variants), variations=split(variations),
             tokenizer_epochs=tokenizer_epochs, diffusion_epochs=diffusion_epochs,
-            unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras, device=device)
+            unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras,
+            anchors={t.strip(): o.strip() for t, _, o in pairs}, device=device)
         print_result(run(load), as_json=as_json)
 
     @bench.command("web")

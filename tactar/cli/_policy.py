@@ -51,6 +51,9 @@ def register(app: typer.Typer) -> None:
         trajectory: Annotated[str, typer.Option(
             help="actions relative to the TCP at the last observation, or absolute (ablation)")
         ] = "relative",
+        anchor: Annotated[str | None, typer.Option(
+            help="relative actions in the frame of this tracked object (its <name>_object_pose, "
+                 "e.g. vase) instead of the TCP's")] = None,
         tokenizer_epochs: Annotated[int, typer.Option(help="stage 1 epochs")] = 100,
         diffusion_epochs: Annotated[int, typer.Option(help="stage 2 epochs")] = 200,
         batch_size: Annotated[int, typer.Option(help="windows per batch")] = 64,
@@ -82,7 +85,7 @@ def register(app: typer.Typer) -> None:
         cfg = TrainConfig(
             dataset=dataset, out_dir=out or _default_run_dir(), feedback=feedback,
             cameras=cameras, objects=objects,
-            window=WindowSpec(horizon=horizon, relative=trajectory == "relative"),
+            window=WindowSpec(horizon=horizon, relative=trajectory == "relative", anchor=anchor),
             model=ModelConfig(latent_dim=latent_dim, down_dims=_dims(unet_dims), policy=policy,
                               tokenizer=tokenizer),
             tokenizer_epochs=tokenizer_epochs,

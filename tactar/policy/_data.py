@@ -8,11 +8,14 @@ ends repeat its first / last row, as in diffusion_policy's sampler.
 Relative trajectories (the paper's "relative trajectory"): the commanded poses of a chunk
 are expressed in the frame of the measured TCP at ``t`` (``T_base^-1 T``), per arm, so the
 same motion learnt at one place of the table applies at another; the observed poses too
-when the policy has cameras (``WindowSpec.relative_obs``).
+when the policy has cameras (``WindowSpec.relative_obs``). With ``WindowSpec.anchor`` the
+base is a tracked object's pose at ``t`` instead (the workpiece): a motion defined on the
+object (a stroke over a vase) is then the same numbers wherever the object is.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, cast
@@ -293,6 +296,12 @@ class WindowSpec:
             from the gripper, as a wrist camera sees it), else in the world frame. In the TCP
             frame the offset the arm must close is the observation itself; in the world frame
             the network has to learn to subtract two inputs of 0.3 m range to the millimetre.
+        anchor: with ``relative``, the tracked object (``<name>_object_pose``) whose pose at
+            the last observation the actions are relative to, instead of the TCP. A chunk
+            anchored at the TCP must get the object's place from the observation to the
+            millimetre; anchored at the object, where the tool goes on it is the same in
+            every demonstration, and the chunk follows the object to its measured pose.
+            The observed TCP poses are then in the object's frame too (not ``relative_obs``).
     """
 
     obs_steps: int = 2
@@ -301,6 +310,7 @@ class WindowSpec:
     relative: bool = True
     relative_obs: bool | None = None
     objects_in_tcp: bool = True
+    anchor: str | None = None
 
     def resolved(self, has_cameras: bool) -> WindowSpec:
         if self.relative_obs is not None:
@@ -324,8 +334,10 @@ def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> 
         props.append(episode_proprio(ep, features, obs_idx,
                                      relative=bool(spec.resolved(bool(features.cameras))
                                                    .relative_obs),
-                                     objects_in_tcp=spec.objects_in_tcp))
-        acts.append(episode_actions(ep, features, act_idx, t, relative=spec.relative))
+                                     objects_in_tcp=spec.objects_in_tcp,
+                                     anchor=spec.anchor))
+        acts.append(episode_actions(ep, features, act_idx, t, relative=spec.relative,
+                                    anchor=spec.anchor))
         fbs.append(np.concatenate([ep[k][act_idx].reshape(n, spec.horizon, -1)
                                    for k in features.feedback], axis=-1).astype(np.float32))
         for c in features.cameras:
@@ -341,17 +353,24 @@ def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> 
 
 def episode_proprio(ep: dict[str, NDArray[Any]], features: FeatureSpec,
                     obs_idx: NDArray[np.intp], *, relative: bool,
-                    objects_in_tcp: bool = False) -> Array:
+                    objects_in_tcp: bool = False, anchor: str | None = None) -> Array:
     """(B, obs_steps, P) proprio features at ``obs_idx`` (B, obs_steps) of one episode
-    (each object pose once per arm, in that arm's TCP frame, when ``objects_in_tcp``)."""
+    (each object pose once per arm, in that arm's TCP frame, when ``objects_in_tcp``; the
+    TCP poses in the ``anchor`` object's frame at the last step, the actions' frame, when
+    given: the chunk's first target is then close to an input, as it is at the TCP)."""
     parts = []
     tcps = [ep[dataset_key(Key.ROBOT_TCP_POSE, a)][obs_idx].astype(np.float32)
             for a in features.arms] if objects_in_tcp else []
+    base = None
+    if anchor is not None:
+        base = action_base(_rows(ep, obs_idx[:, -1], features, anchor), features, anchor)
     for key in features.proprio:
         x = ep[key][obs_idx].astype(np.float32)
         x = x.reshape(*obs_idx.shape, -1)
         parsed = parse_dataset_key(key)
-        if relative and parsed is not None and parsed.key is Key.ROBOT_TCP_POSE:
+        if base is not None and parsed is not None and parsed.key is Key.ROBOT_TCP_POSE:
+            x = to_relative(x, base[parsed.name][:, None, :])
+        elif relative and parsed is not None and parsed.key is Key.ROBOT_TCP_POSE:
             x = to_relative(x, x[:, -1:, :])
         if objects_in_tcp and parsed is not None and parsed.key is Key.OBJECT_POSE:
             parts += [to_relative(x, tcp) for tcp in tcps]
@@ -361,17 +380,45 @@ def episode_proprio(ep: dict[str, NDArray[Any]], features: FeatureSpec,
 
 
 def episode_actions(ep: dict[str, NDArray[Any]], features: FeatureSpec, act_idx: NDArray[np.intp],
-                    base_idx: NDArray[np.intp], *, relative: bool) -> Array:
-    """(B, horizon, 10 * arms) commanded pose + width per arm, relative to the base TCP."""
+                    base_idx: NDArray[np.intp], *, relative: bool,
+                    anchor: str | None = None) -> Array:
+    """(B, horizon, 10 * arms) commanded pose + width per arm, relative to the base pose
+    (the arm's TCP, or the ``anchor`` object's pose) at ``base_idx``."""
     parts = []
     for arm in features.arms:
         pose = ep[dataset_key(Key.TARGET_TCP_POSE, arm)][act_idx].astype(np.float32)
         if relative:
-            base = ep[dataset_key(Key.ROBOT_TCP_POSE, arm)][base_idx].astype(np.float32)
+            base = np.asarray(action_base(_rows(ep, base_idx, features, anchor),
+                                          features, anchor)[arm], np.float32)
             pose = to_relative(pose, base[:, None, :])
         width = ep[dataset_key(Key.TARGET_GRIPPER_WIDTH, arm)][act_idx].astype(np.float32)
         parts += [pose, width.reshape(*act_idx.shape, 1)]
     return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def _rows(ep: dict[str, NDArray[Any]], idx: NDArray[np.intp], features: FeatureSpec,
+          anchor: str | None) -> dict[str, NDArray[Any]]:
+    """The rows ``idx`` of the keys :func:`action_base` reads (not the camera images)."""
+    keys = [dataset_key(Key.ROBOT_TCP_POSE, a) for a in features.arms]
+    if anchor is not None:
+        keys.append(dataset_key(Key.OBJECT_POSE, anchor))
+    return {k: ep[k][idx] for k in keys if k in ep}
+
+
+def action_base(values: Mapping[str, Any], features: FeatureSpec,
+                anchor: str | None) -> dict[str, Array]:
+    """Per arm, the pose9 relative actions are anchored to: its TCP, or the ``anchor``
+    object's tracked pose (one for all arms), from ``values`` (keys as in the dataset)."""
+    if anchor is None:
+        return {a: np.asarray(values[dataset_key(Key.ROBOT_TCP_POSE, a)], np.float32)
+                for a in features.arms}
+    key = dataset_key(Key.OBJECT_POSE, anchor)
+    if anchor not in features.objects or key not in values:
+        raise InputError(
+            f"actions anchored at {anchor!r}, but {key} is not among the observed object poses "
+            f"({', '.join(features.objects) or 'none'}); record the object's pose or drop --anchor")
+    base = np.asarray(values[key], np.float32)
+    return {a: base for a in features.arms}
 
 
 def action_range(replay: ReplayData, features: FeatureSpec) -> tuple[Array, Array]:

@@ -24,6 +24,7 @@ from tactar.policy._data import (
     FeatureSpec,
     Normalizer,
     WindowSpec,
+    action_base,
     action_to_targets,
     episode_proprio,
     resize_image,
@@ -31,7 +32,7 @@ from tactar.policy._data import (
 from tactar.policy._diffusion import DiffusionConfig, LatentDiffusion
 from tactar.policy._tokenizer import AsymmetricTokenizer, TokenizerConfig
 from tactar.policy._vision import ImageEncoder
-from tactar.schema import Key, dataset_key, pose9_of, transform_of
+from tactar.schema import pose9_of, transform_of
 
 CHECKPOINT_FORMAT = "tactar-rdp/1"
 
@@ -304,7 +305,7 @@ class RDPPolicy:
         proprio = self.meta.proprio_norm(episode_proprio(
             ep, self.features, np.arange(len(window))[None],
             relative=bool(self.meta.window.relative_obs),
-            objects_in_tcp=self.meta.window.objects_in_tcp))
+            objects_in_tcp=self.meta.window.objects_in_tcp, anchor=self.meta.window.anchor))
         images = {k: torch.from_numpy(np.stack([resize_image(o.images[k], self.meta.model.image_hw)
                                                 for o in window])[None]).to(self.device)
                   for k in self.features.cameras}
@@ -317,15 +318,14 @@ class RDPPolicy:
     @torch.no_grad()
     def plan_from(self, latent: NDArray[np.float32], window: list[Observation]) -> Plan:
         """The plan of a sampled ``latent`` (:meth:`sample_latent`), anchored at the TCP
-        poses of the window's newest observation."""
+        poses (or the anchor object's pose) of the window's newest observation."""
         if not window:
             raise RuntimeError("observe() at least one step before plan()")
         z = torch.from_numpy(np.asarray(latent, np.float32)).to(self.device)
         tokenizer = self.model.tokenizer
         state = _Chunk(z, 0) if tokenizer is None else tokenizer.start(z)
         latest = window[-1]
-        base = {a: np.asarray(latest.values[dataset_key(Key.ROBOT_TCP_POSE, a)], np.float32)
-                for a in self.features.arms}
+        base = action_base(latest.values, self.features, self.meta.window.anchor)
         return Plan(state=state, base=base, observation=latest)
 
     def install(self, plan: Plan, *, skip: int = 0, crossfade: int = 0) -> None:

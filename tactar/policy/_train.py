@@ -217,6 +217,9 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
             "this tactar version so the policy can embed live marker flow the same way"
         )
     window = init[1].window if init else config.window.resolved(bool(features.cameras))
+    if window.anchor is not None and not window.relative:
+        raise ConfigError(f"actions anchored at {window.anchor!r} need the relative trajectory; "
+                          "drop --anchor or --trajectory absolute")
     windows = raw_windows(replay, features, window)
     _check_finite(windows, config.dataset)
     n_val_eps = min(config.val_episodes, replay.episodes - 1)

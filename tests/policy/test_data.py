@@ -95,3 +95,46 @@ def test_force_feedback_and_missing_keys(wipe_zarr: Path, tmp_path: Path) -> Non
     zarr.open_group(str(tmp_path / "empty.zarr"), mode="w", zarr_format=2)
     with pytest.raises(InputError, match="not a tactar zarr export"):
         load_replay(tmp_path / "empty.zarr")
+
+
+def test_actions_anchored_at_a_tracked_object(wipe_zarr: Path, tmp_path: Path) -> None:
+    """Anchored at the vase, a chunk is the commanded poses seen from the vase at ``t``; the
+    same numbers wherever the vase stood, and back in the world through the same base."""
+    from tactar.errors import ConfigError
+    from tactar.policy import TrainConfig, train_rdp
+    from tactar.policy._data import action_base, action_to_targets
+
+    replay = load_replay(wipe_zarr)
+    f = choose_features(set(replay.data), rate_hz=replay.rate_hz)
+    assert "vase" in f.objects
+    spec = WindowSpec(obs_steps=2, obs_stride=2, horizon=16, anchor="vase")
+    w = raw_windows(replay, f, spec)
+    start, t = int(replay.episode_ends[0]), 30
+    vase = replay.data["vase_object_pose"][start + t]
+    cmd = replay.data["main_target_tcp_pose"][start + t:start + t + 16]
+    np.testing.assert_allclose(to_absolute(w.actions[start + t, :, :9], vase[None]), cmd,
+                               atol=1e-5)
+    # the observed TCP poses are in the same frame: the first target is close to the last one
+    tcp = replay.data["main_robot_tcp_pose"][[start + t - 2, start + t]]
+    np.testing.assert_allclose(to_absolute(w.proprio[start + t, :, :9], vase[None]), tcp,
+                               atol=1e-5)
+    tcp_anchored = raw_windows(replay, f, WindowSpec(obs_steps=2, obs_stride=2, horizon=16))
+    assert not np.allclose(w.actions[start + t, :, :3], tcp_anchored.actions[start + t, :, :3])
+    # the live side: the base of one observation is the vase's pose for every arm
+    values = {k: v[start + t] for k, v in replay.data.items()}
+    base = action_base(values, f, "vase")
+    np.testing.assert_array_equal(base["main"], vase)
+    targets = action_to_targets(w.actions[start + t, 0], base, f, relative=True)
+    np.testing.assert_allclose(targets["main"][0], cmd[0], atol=1e-5)
+    # an object the data does not track: one clear error, before any training
+    with pytest.raises(InputError, match=r"anchored at 'teapot'.*object poses"):
+        raw_windows(replay, f, WindowSpec(horizon=16, anchor="teapot"))
+    run = tmp_path / "run"
+    with pytest.raises(InputError, match="teapot"):
+        train_rdp(TrainConfig(dataset=wipe_zarr, out_dir=run, tokenizer_epochs=1,
+                              diffusion_epochs=1, window=WindowSpec(anchor="teapot")))
+    with pytest.raises(ConfigError, match="relative trajectory"):
+        train_rdp(TrainConfig(dataset=wipe_zarr, out_dir=run, tokenizer_epochs=1,
+                              diffusion_epochs=1,
+                              window=WindowSpec(relative=False, anchor="vase")))
+    assert not run.exists()

@@ -21,7 +21,7 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
             "--demos", "2", "--seeds", "1", "--variants", "rdp,dp",
             "--variations", "none,after-contact", "--tokenizer-epochs", "1",
             "--diffusion-epochs", "1", "--unet-dims", "16,32", "--push-in-contact", "across",
-            "--json"]
+            "--anchors", "peel=cucumber,wipe=vase", "--json"]
     p = subprocess.run(args, capture_output=True, text=True, timeout=500)
     assert p.returncode == 0, p.stdout + p.stderr
     result = json.loads(p.stdout.strip().splitlines()[-1])
@@ -34,6 +34,11 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
     table = (out / "results.md").read_text()
     assert "| rdp |" in table and "| dp |" in table and "after-contact" in table
     assert "only across the tool in contact" in table
+    assert "peel's relative actions anchored at the cucumber" in table and "vase" not in table
+    from tactar.policy._policy import load_checkpoint
+
+    for variant in ("rdp", "dp"):  # trained and evaluated on the cucumber's frame
+        assert load_checkpoint(out / "peel" / variant / "policy.pt")[1].window.anchor == "cucumber"
     from tactar.record import load_episode
 
     demo = load_episode(next((out / "peel" / "demos").glob("*.mcap")), images=False)
@@ -42,4 +47,7 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
     stamp = (out / "peel" / "rdp" / "policy.pt").stat().st_mtime_ns
     again = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
+    bad = subprocess.run([*args[:-2], "peel:cucumber"], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode != 0 and "--anchors must look like" in bad.stderr
     assert (out / "peel" / "rdp" / "policy.pt").stat().st_mtime_ns == stamp  # reused
