@@ -121,10 +121,11 @@ def _train(task: str, variant: str, data: Path, run: Path, load: LearningLoad,
     if done.is_file() and (run / "policy.pt").is_file():
         return json.loads(done.read_text())
     v = VARIANTS[variant]
+    relative = v.get("relative", True)
     cfg = TrainConfig(
         dataset=data, out_dir=run, feedback=v.get("feedback", "auto"), cameras=load.cameras,
-        window=WindowSpec(horizon=load.horizon, relative=v.get("relative", True),
-                          anchor=load.anchors.get(task) if v.get("relative", True) else None),
+        window=WindowSpec(horizon=load.horizon, relative=relative,
+                          anchor=load.anchors.get(task) if relative else None),
         model=ModelConfig(down_dims=load.unet_dims, policy=v.get("policy", "rdp"),
                           tokenizer=v.get("tokenizer", "asymmetric")),
         tokenizer_epochs=load.tokenizer_epochs, diffusion_epochs=load.diffusion_epochs,

@@ -385,12 +385,12 @@ def episode_actions(ep: dict[str, NDArray[Any]], features: FeatureSpec, act_idx:
     """(B, horizon, 10 * arms) commanded pose + width per arm, relative to the base pose
     (the arm's TCP, or the ``anchor`` object's pose) at ``base_idx``."""
     parts = []
+    bases = action_base(_rows(ep, base_idx, features, anchor), features, anchor) if relative \
+        else {}
     for arm in features.arms:
         pose = ep[dataset_key(Key.TARGET_TCP_POSE, arm)][act_idx].astype(np.float32)
         if relative:
-            base = np.asarray(action_base(_rows(ep, base_idx, features, anchor),
-                                          features, anchor)[arm], np.float32)
-            pose = to_relative(pose, base[:, None, :])
+            pose = to_relative(pose, bases[arm][:, None, :])
         width = ep[dataset_key(Key.TARGET_GRIPPER_WIDTH, arm)][act_idx].astype(np.float32)
         parts += [pose, width.reshape(*act_idx.shape, 1)]
     return np.concatenate(parts, axis=-1).astype(np.float32)
