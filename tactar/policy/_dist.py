@@ -51,9 +51,10 @@ class Dist:
         return DistributedDataParallel(module, device_ids=ids)
 
     def sum(self, value: Tensor) -> Tensor:
-        """``value`` summed over the processes (itself when single)."""
+        """``value`` summed over the processes (itself when single), out of the graph."""
+        value = value.detach()
         if self.active:
-            value = value.detach().clone()
+            value = value.clone()
             torch.distributed.all_reduce(value)
         return value
 

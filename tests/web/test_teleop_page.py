@@ -59,7 +59,7 @@ def grip_move_release(page, live_server, *, tolerance_m: float) -> None:
     move_xr = np.array([0.0, 0.0, -0.10])  # 10 cm forward in local-floor
     expected = world_from_xr(welcome) @ move_xr  # default mapping: forward -> +x_robot
     assert np.allclose(expected, [0.10, 0.0, 0.0], atol=1e-6)
-    for attempt in range(2):
+    for attempt in range(3):
         p0 = tcp_world(live_server)
         set_button(page, "right", "squeeze", 1.0)
         wait_for(page, "tactar.state().arms.main.engaged === true")
@@ -67,7 +67,7 @@ def grip_move_release(page, live_server, *, tolerance_m: float) -> None:
         move_controller(page, "right", tuple(move_xr))
         p1 = wait_tcp_settled(live_server)
         fault = live_server.api_state()["arms"]["main"]["fault"]
-        if attempt == 0 and "no uplink" in fault:
+        if attempt < 2 and "no uplink" in fault:
             # the headless browser stalled past the 200 ms deadman on a starved CPU (the
             # server did its job: it released the clutch); grip again and redo the move
             set_button(page, "right", "squeeze", 0.0)

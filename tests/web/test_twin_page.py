@@ -125,7 +125,11 @@ def test_ar_twin_draws_the_model_follows_the_grip_and_the_objects(page, task_ser
     def api_tcp() -> np.ndarray:
         return np.asarray(srv.api_state()["arms"][name]["tcp"]["position"])
 
-    for _attempt in range(2):
+    # what is checked is that the drawn hand follows the TCP wherever it went; the move only
+    # has to be well above the 2 mm tolerance. A starved machine can stall the browser past
+    # the 200 ms deadman mid-move: the server releases the clutch and that part of the move
+    # is lost (it did its job), so up to 3 tries, each needing 4 of the 8 cm.
+    for _attempt in range(3):
         hand0, tcp0 = settle(lambda: drawn(page, f"{name}/hand")), settle(api_tcp)
         set_button(page, hand, "squeeze", 1.0)
         wait_for(page, f"tactar.state().arms[{name!r}].engaged === true")
@@ -133,13 +137,11 @@ def test_ar_twin_draws_the_model_follows_the_grip_and_the_objects(page, task_ser
         tcp1 = settle(api_tcp)
         set_button(page, hand, "squeeze", 0.0)
         wait_for(page, f"tactar.state().arms[{name!r}].engaged === false")
-        if np.linalg.norm(tcp1 - tcp0) > 0.06:
+        if np.linalg.norm(tcp1 - tcp0) > 0.04:
             break
-        # a starved machine stalled the browser or the loop and the server held the arm
-        # (it did its job): grip again and redo the move
     hand1 = settle(lambda: drawn(page, f"{name}/hand"))
     moved_xr = T.rotation @ (tcp1 - tcp0)
-    assert np.linalg.norm(tcp1 - tcp0) > 0.06, (tcp0, tcp1)
+    assert np.linalg.norm(tcp1 - tcp0) > 0.04, (tcp0, tcp1)
     assert np.linalg.norm((hand1 - hand0) - moved_xr) < 2e-3, (hand1 - hand0, moved_xr)
 
     # the simulator moves the cup 4 cm along the table: the page draws it where it now is
