@@ -385,8 +385,9 @@ def episode_actions(ep: dict[str, NDArray[Any]], features: FeatureSpec, act_idx:
     """(B, horizon, 10 * arms) commanded pose + width per arm, relative to the base pose
     (the arm's TCP, or the ``anchor`` object's pose) at ``base_idx``."""
     parts = []
-    bases = action_base(_rows(ep, base_idx, features, anchor), features, anchor) if relative \
-        else {}
+    bases: dict[str, Array] = {}
+    if relative:
+        bases = action_base(_rows(ep, base_idx, features, anchor), features, anchor)
     for arm in features.arms:
         pose = ep[dataset_key(Key.TARGET_TCP_POSE, arm)][act_idx].astype(np.float32)
         if relative:

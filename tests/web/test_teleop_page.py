@@ -13,10 +13,12 @@ from tactar.geometry import Transform, xyzw_to_wxyz
 from tests.web.web_harness import (
     TOKEN,
     frames_later,
+    grip_move_release,
     move_controller,
     open_page,
     set_axes,
     set_button,
+    settled,
     wait_for,
 )
 
@@ -36,20 +38,10 @@ def world_from_xr(welcome: dict) -> np.ndarray:
 
 
 def wait_tcp_settled(srv, *, arm: str = "main", timeout_s: float = 5.0) -> np.ndarray:
-    import time
-
-    deadline = time.monotonic() + timeout_s
-    prev = tcp_world(srv, arm)
-    while time.monotonic() < deadline:
-        time.sleep(0.15)
-        cur = tcp_world(srv, arm)
-        if np.linalg.norm(cur - prev) < 1e-4:
-            return cur
-        prev = cur
-    return prev
+    return settled(lambda: tcp_world(srv, arm), tol_m=1e-4, timeout_s=timeout_s, period_s=0.15)
 
 
-def grip_move_release(page, live_server, *, tolerance_m: float) -> None:
+def grip_then_move_released(page, live_server, *, tolerance_m: float) -> None:
     """Grip, move the right controller 10 cm forward, release, move on: check /api/state."""
     if page.url == "about:blank":
         open_page(page, live_server.page_url())
@@ -59,25 +51,12 @@ def grip_move_release(page, live_server, *, tolerance_m: float) -> None:
     move_xr = np.array([0.0, 0.0, -0.10])  # 10 cm forward in local-floor
     expected = world_from_xr(welcome) @ move_xr  # default mapping: forward -> +x_robot
     assert np.allclose(expected, [0.10, 0.0, 0.0], atol=1e-6)
-    for attempt in range(3):
-        p0 = tcp_world(live_server)
-        set_button(page, "right", "squeeze", 1.0)
-        wait_for(page, "tactar.state().arms.main.engaged === true")
-        wait_for(page, "tactar.hud().model.clutch.includes('ENGAGED')")
-        move_controller(page, "right", tuple(move_xr))
-        p1 = wait_tcp_settled(live_server)
-        fault = live_server.api_state()["arms"]["main"]["fault"]
-        if attempt < 2 and "no uplink" in fault:
-            # the headless browser stalled past the 200 ms deadman on a starved CPU (the
-            # server did its job: it released the clutch); grip again and redo the move
-            set_button(page, "right", "squeeze", 0.0)
-            wait_for(page, "tactar.state().arms.main.engaged === false")
-            continue
-        break
-    assert np.linalg.norm((p1 - p0) - expected) < tolerance_m, (p1 - p0, expected, fault)
+    moved = grip_move_release(
+        page, live_server, arm="main", hand="right", move_xr=tuple(move_xr),
+        while_engaged=lambda: wait_for(page, "tactar.hud().model.clutch.includes('ENGAGED')"))
+    p1 = moved.tcp_after
+    assert np.linalg.norm((p1 - moved.tcp_before) - expected) < tolerance_m, moved
 
-    set_button(page, "right", "squeeze", 0.0)
-    wait_for(page, "tactar.state().arms.main.engaged === false")
     move_controller(page, "right", (0.05, 0.05, 0.0), steps=20)
     frames_later(page, 10)
     p2 = wait_tcp_settled(live_server)
@@ -88,7 +67,7 @@ def grip_move_release(page, live_server, *, tolerance_m: float) -> None:
 
 
 def test_grip_moves_tcp_10cm_in_the_mapped_direction_and_release_holds(page, live_server):
-    grip_move_release(page, live_server, tolerance_m=0.003)
+    grip_then_move_released(page, live_server, tolerance_m=0.003)
 
 
 def test_simulated_arm_every_marker_has_an_arrow_and_grip_moves_it_10cm(page, sim_server):
@@ -99,7 +78,7 @@ def test_simulated_arm_every_marker_has_an_arrow_and_grip_moves_it_10cm(page, si
     wait_for(page, f"tactar.arrowCount() === {sum(optical.values())}")
     counts = page.evaluate("tactar.arrowCounts()")
     assert {name: counts[name]["drawn"] for name in optical} == optical
-    grip_move_release(page, sim_server, tolerance_m=0.005)
+    grip_then_move_released(page, sim_server, tolerance_m=0.005)
 
 
 def test_every_marker_of_every_sensor_has_an_arrow(page, live_server):

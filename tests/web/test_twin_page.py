@@ -22,9 +22,11 @@ from tests.web.web_harness import (
     REPO,
     LiveServer,
     frames_later,
+    grip_move_release,
     move_controller,
     open_page,
     set_button,
+    settled,
     sim_available,
     wait_for,
 )
@@ -89,18 +91,6 @@ def drawn(page, body: str) -> np.ndarray:
     return np.asarray(page.evaluate("(b) => tactar.twinBodyWorld(b)", body))
 
 
-def settle(read, *, tol_m: float = 2e-4, timeout_s: float = 6.0) -> np.ndarray:
-    deadline = time.monotonic() + timeout_s
-    prev = read()
-    while time.monotonic() < deadline:
-        time.sleep(0.2)
-        cur = read()
-        if np.linalg.norm(cur - prev) < tol_m:
-            return cur
-        prev = cur
-    return prev
-
-
 @pytest.mark.parametrize("task_server", ["lift"], indirect=True)
 def test_ar_twin_draws_the_model_follows_the_grip_and_the_objects(page, task_server):
     srv = task_server
@@ -122,26 +112,12 @@ def test_ar_twin_draws_the_model_follows_the_grip_and_the_objects(page, task_ser
     arm = welcome["arms"][0]
     name, hand = arm["name"], arm["hand"]
 
-    def api_tcp() -> np.ndarray:
-        return np.asarray(srv.api_state()["arms"][name]["tcp"]["position"])
-
-    # what is checked is that the drawn hand follows the TCP wherever it went; the move only
-    # has to be well above the 2 mm tolerance. A starved machine can stall the browser past
-    # the 200 ms deadman mid-move: the server releases the clutch and that part of the move
-    # is lost (it did its job), so up to 3 tries, each needing 4 of the 8 cm.
-    for _attempt in range(3):
-        hand0, tcp0 = settle(lambda: drawn(page, f"{name}/hand")), settle(api_tcp)
-        set_button(page, hand, "squeeze", 1.0)
-        wait_for(page, f"tactar.state().arms[{name!r}].engaged === true")
-        move_controller(page, hand, (0.0, 0.08, 0.0))  # 8 cm up
-        tcp1 = settle(api_tcp)
-        set_button(page, hand, "squeeze", 0.0)
-        wait_for(page, f"tactar.state().arms[{name!r}].engaged === false")
-        if np.linalg.norm(tcp1 - tcp0) > 0.04:
-            break
-    hand1 = settle(lambda: drawn(page, f"{name}/hand"))
+    moved = grip_move_release(page, srv, arm=name, hand=hand, move_xr=(0.0, 0.08, 0.0),
+                              snapshot=lambda: settled(lambda: drawn(page, f"{name}/hand")))
+    tcp0, tcp1, hand0 = moved.tcp_before, moved.tcp_after, moved.snapshot
+    hand1 = settled(lambda: drawn(page, f"{name}/hand"))
     moved_xr = T.rotation @ (tcp1 - tcp0)
-    assert np.linalg.norm(tcp1 - tcp0) > 0.04, (tcp0, tcp1)
+    assert np.linalg.norm(tcp1 - tcp0) > 0.06, moved
     assert np.linalg.norm((hand1 - hand0) - moved_xr) < 2e-3, (hand1 - hand0, moved_xr)
 
     # the simulator moves the cup 4 cm along the table: the page draws it where it now is
@@ -150,8 +126,8 @@ def test_ar_twin_draws_the_model_follows_the_grip_and_the_objects(page, task_ser
         adr = robot.model.jnt_qposadr[robot.model.joint("cup").id]
         robot.data.qpos[adr + 1] += 0.04
         mujoco.mj_forward(robot.model, robot.data)
-    cup_world = settle(lambda: robot.data.xpos[robot.model.body("cup").id].copy())
-    cup1 = settle(lambda: drawn(page, "cup"))
+    cup_world = settled(lambda: robot.data.xpos[robot.model.body("cup").id].copy())
+    cup1 = settled(lambda: drawn(page, "cup"))
     assert np.linalg.norm(cup1 - cup0) > 0.03
     np.testing.assert_allclose(cup1, T.apply(cup_world), atol=2e-3)
     page.screenshot(path=str(artifacts() / "twin-ar-lift.png"))

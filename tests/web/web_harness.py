@@ -13,7 +13,10 @@ import shutil
 import threading
 import time
 import urllib.request
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -305,3 +308,63 @@ def frames_later(pg, n: int = 5, timeout_ms: int = 5_000) -> None:
     """Wait until the page has run ``n`` more XR frames."""
     start = pg.evaluate("tactar.stats().xrFrames")
     pg.wait_for_function(f"tactar.stats().xrFrames >= {start + n}", timeout=timeout_ms)
+
+
+def settled(read: Callable[[], np.ndarray], *, tol_m: float = 2e-4,
+            timeout_s: float = 6.0, period_s: float = 0.2) -> np.ndarray:
+    """Poll ``read`` until two readings ``period_s`` apart agree within ``tol_m``."""
+    deadline = time.monotonic() + timeout_s
+    prev = read()
+    while time.monotonic() < deadline:
+        time.sleep(period_s)
+        cur = read()
+        if np.linalg.norm(cur - prev) < tol_m:
+            return cur
+        prev = cur
+    return prev
+
+
+@dataclass
+class GripMove:
+    """One grip-move-release of :func:`grip_move_release`: the try that counted."""
+
+    tcp_before: np.ndarray
+    tcp_after: np.ndarray
+    fault: str
+    snapshot: Any  # what ``snapshot`` read just before that try's grip
+    tries: int
+
+
+def grip_move_release(pg, srv: LiveServer, *, arm: str, hand: str,
+                      move_xr: tuple[float, float, float],
+                      snapshot: Callable[[], Any] | None = None,
+                      while_engaged: Callable[[], None] | None = None,
+                      tries: int = 3) -> GripMove:
+    """Hold the grip, move the controller by ``move_xr`` (local-floor, m), let go.
+
+    The TCP is read from ``/api/state`` once it settles, before the release. When the
+    server's fault says the deadman fired (``no uplink``: the headless browser stalled past
+    200 ms on a starved CPU, and the server released the clutch as it must), that part of
+    the move is lost and the whole grip-move-release is redone, up to ``tries`` times.
+    """
+
+    def tcp() -> np.ndarray:
+        return np.asarray(srv.api_state()["arms"][arm]["tcp"]["position"])
+
+    tried = 0
+    while True:
+        tried += 1
+        before = snapshot() if snapshot is not None else None
+        p0 = settled(tcp)
+        set_button(pg, hand, "squeeze", 1.0)
+        wait_for(pg, f"tactar.state().arms[{arm!r}].engaged === true")
+        if while_engaged is not None:
+            while_engaged()
+        move_controller(pg, hand, move_xr)
+        p1 = settled(tcp)
+        fault = str(srv.api_state()["arms"][arm]["fault"] or "")
+        set_button(pg, hand, "squeeze", 0.0)
+        wait_for(pg, f"tactar.state().arms[{arm!r}].engaged === false")
+        if "no uplink" not in fault or tried >= tries:
+            return GripMove(tcp_before=p0, tcp_after=p1, fault=fault, snapshot=before,
+                            tries=tried)
