@@ -338,7 +338,7 @@ class GripMove:
 def grip_move_release(pg, srv: LiveServer, *, arm: str, hand: str,
                       move_xr: tuple[float, float, float],
                       snapshot: Callable[[], Any] | None = None,
-                      while_engaged: Callable[[], None] | None = None,
+                      while_engaged: Callable[[], object] | None = None,
                       tries: int = 3) -> GripMove:
     """Hold the grip, move the controller by ``move_xr`` (local-floor, m), let go.
 
