@@ -19,14 +19,11 @@ from tests.web.web_harness import (
     set_axes,
     set_button,
     settled,
+    tcp_world,
     wait_for,
 )
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(60)]
-
-
-def tcp_world(srv, arm: str = "main") -> np.ndarray:
-    return np.asarray(srv.api_state()["arms"][arm]["tcp"]["position"])
 
 
 def world_from_xr(welcome: dict) -> np.ndarray:

@@ -310,6 +310,11 @@ def frames_later(pg, n: int = 5, timeout_ms: int = 5_000) -> None:
     pg.wait_for_function(f"tactar.stats().xrFrames >= {start + n}", timeout=timeout_ms)
 
 
+def tcp_world(srv: LiveServer, arm: str = "main") -> np.ndarray:
+    """The arm's TCP position in the robot world frame, as ``/api/state`` reports it."""
+    return np.asarray(srv.api_state()["arms"][arm]["tcp"]["position"])
+
+
 def settled(read: Callable[[], np.ndarray], *, tol_m: float = 2e-4,
             timeout_s: float = 6.0, period_s: float = 0.2) -> np.ndarray:
     """Poll ``read`` until two readings ``period_s`` apart agree within ``tol_m``."""
@@ -348,20 +353,17 @@ def grip_move_release(pg, srv: LiveServer, *, arm: str, hand: str,
     the move is lost and the whole grip-move-release is redone, up to ``tries`` times.
     """
 
-    def tcp() -> np.ndarray:
-        return np.asarray(srv.api_state()["arms"][arm]["tcp"]["position"])
-
     tried = 0
     while True:
         tried += 1
         before = snapshot() if snapshot is not None else None
-        p0 = settled(tcp)
+        p0 = settled(lambda: tcp_world(srv, arm))
         set_button(pg, hand, "squeeze", 1.0)
         wait_for(pg, f"tactar.state().arms[{arm!r}].engaged === true")
         if while_engaged is not None:
             while_engaged()
         move_controller(pg, hand, move_xr)
-        p1 = settled(tcp)
+        p1 = settled(lambda: tcp_world(srv, arm))
         fault = str(srv.api_state()["arms"][arm]["fault"] or "")
         set_button(pg, hand, "squeeze", 0.0)
         wait_for(pg, f"tactar.state().arms[{arm!r}].engaged === false")
