@@ -13,7 +13,11 @@ variation (none, before-contact, after-contact). The variants are the paper's:
 * ``rdp-absolute``: RDP with world-frame (absolute) actions.
 
 Everything is written under ``out/<task>/`` and reused when it is already there (a stopped
-run goes on where it stopped; a training resumes from its ``resume.pt``). The tables go to
+run goes on where it stopped; a training resumes from its ``resume.pt``), but only for the
+load that made it: each task folder and each training folder keeps the settings it was made
+with in ``bench-load.json``, and a run with other settings (more demonstrations, other
+epochs, ...) stops with an error naming them rather than reuse work that does not answer it.
+An evaluation is redone when the number of seeds changed. The tables go to
 ``out/results.md`` and ``out/results.json`` and a bar chart to ``out/results.png``.
 """
 
@@ -53,6 +57,9 @@ class LearningLoad:
         tasks: sim tasks.
         out: results folder (reused: finished parts are not redone).
         demos: scripted demonstrations per task (seeds 0 .. demos - 1).
+        demo_variations: the perturbation each demonstration is recorded under, in turn
+            (demonstration k gets ``demo_variations[k % len]``): with "after-contact" among
+            them the data shows the expert following the object when it moves in contact.
         push_m: DART-style pushes of the expert's targets (``tactar record --push``).
         push_in_contact: "any" or "across" (``tactar record --push-in-contact``).
         seeds: evaluation episodes per variant and variation (seeds 1000 ...).
@@ -62,12 +69,15 @@ class LearningLoad:
         cameras: record and use the wrist camera.
         anchors: per task, the tracked object its relative actions are anchored at
             (``tactar train --anchor``) instead of the TCP, e.g. ``{"wipe": "vase"}``.
+        train_seed: seeds every training (another seed gives another training of the same
+            protocol: the spread between trainings).
         device: torch device.
     """
 
     tasks: tuple[str, ...] = ("peel", "wipe")
     out: Path = Path("results")
     demos: int = 20
+    demo_variations: tuple[str, ...] = ("none",)
     push_m: float = 0.008
     push_in_contact: str = "any"
     seeds: int = 10
@@ -80,6 +90,7 @@ class LearningLoad:
     horizon: int = 32
     cameras: bool = False
     anchors: dict[str, str] = field(default_factory=dict)
+    train_seed: int = 0
     device: str = "cpu"
     progress: bool = True
 
@@ -91,14 +102,50 @@ class _Cell:
     scores: list[float] = field(default_factory=list)
 
 
+LOAD_FILE = "bench-load.json"
+
+
+def _claim(folder: Path, key: dict[str, Any]) -> None:
+    """Mark ``folder`` as made by ``key``, or stop if it was made by another load."""
+    path = folder / LOAD_FILE
+    key = json.loads(json.dumps(key))  # tuples -> lists, as read back
+    if path.is_file():
+        old = json.loads(path.read_text())
+        changed = [f"{k} {old.get(k)!r} -> {v!r}" for k, v in key.items() if old.get(k) != v]
+        if changed:
+            from tactar.errors import ConfigError
+
+            raise ConfigError(
+                f"{folder} holds the work of another load ({'; '.join(changed)}): give a "
+                f"fresh --out, or delete {folder} to redo it")
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(key, indent=1))
+
+
+def _recording_key(load: LearningLoad) -> dict[str, Any]:
+    return {"demos": load.demos, "demo_variations": load.demo_variations,
+            "push_m": load.push_m, "push_in_contact": load.push_in_contact,
+            "cameras": load.cameras}
+
+
+def _training_key(task: str, variant: str, load: LearningLoad) -> dict[str, Any]:
+    return {"variant": variant, "tokenizer_epochs": load.tokenizer_epochs,
+            "diffusion_epochs": load.diffusion_epochs, "batch_size": load.batch_size,
+            "unet_dims": load.unet_dims, "horizon": load.horizon,
+            "anchor": load.anchors.get(task), "train_seed": load.train_seed}
+
+
 def _demos(task: str, load: LearningLoad, folder: Path) -> Path:
     from tactar.record import SimRecordConfig, record_sim_episodes
 
+    _claim(folder, _recording_key(load))
     rec = folder / "demos"
-    done = sorted(rec.glob("*.mcap")) if rec.is_dir() else []
-    if len(done) < load.demos:
+    done = len(list(rec.glob("*.mcap"))) if rec.is_dir() else 0
+    for seed in range(done, load.demos):  # one call per seed: each has its own variation
         record_sim_episodes(SimRecordConfig(
-            task=task, episodes=load.demos - len(done), seed=len(done), out_dir=rec,
+            task=task, episodes=1, seed=seed, out_dir=rec,
+            variation=load.demo_variations[seed % len(load.demo_variations)],
             cameras=load.cameras, tactile_images=False, push_m=load.push_m,
             push_in_contact=load.push_in_contact))
     return rec
@@ -117,6 +164,7 @@ def _train(task: str, variant: str, data: Path, run: Path, load: LearningLoad,
            ) -> dict[str, Any]:
     from tactar.policy import ModelConfig, TrainConfig, WindowSpec, train_rdp
 
+    _claim(run, _training_key(task, variant, load))
     done = run / "training.json"
     if done.is_file() and (run / "policy.pt").is_file():
         return json.loads(done.read_text())
@@ -129,7 +177,8 @@ def _train(task: str, variant: str, data: Path, run: Path, load: LearningLoad,
         model=ModelConfig(down_dims=load.unet_dims, policy=v.get("policy", "rdp"),
                           tokenizer=v.get("tokenizer", "asymmetric")),
         tokenizer_epochs=load.tokenizer_epochs, diffusion_epochs=load.diffusion_epochs,
-        batch_size=load.batch_size, device=load.device, progress=load.progress,
+        batch_size=load.batch_size, seed=load.train_seed, device=load.device,
+        progress=load.progress,
     )
     return train_rdp(cfg).to_dict()
 
@@ -138,9 +187,8 @@ def _evaluate(task: str, run: Path, variation: str, load: LearningLoad) -> _Cell
     from tactar.policy import EvalConfig, evaluate_in_sim
 
     path = run / f"eval-{variation}.json"
-    if path.is_file():
-        d = json.loads(path.read_text())
-    else:
+    d = json.loads(path.read_text()) if path.is_file() else None
+    if d is None or len(d["scores"]) != load.seeds:
         d = evaluate_in_sim(EvalConfig(checkpoint=run, task=task, episodes=load.seeds,
                                        seed=1000, variation=variation, device=load.device,
                                        progress=load.progress)).to_dict()
@@ -151,16 +199,21 @@ def _evaluate(task: str, run: Path, variation: str, load: LearningLoad) -> _Cell
 
 def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, Any],
               load: LearningLoad) -> str:
+    how = [f"recorded in turn under {', '.join(load.demo_variations)}"
+           ] if load.demo_variations != ("none",) else []
+    if load.push_m:
+        how.append(f"pushed by up to {load.push_m * 1000:g} mm"
+                   + (", only across the tool in contact" if load.push_in_contact == "across"
+                      else ""))
     lines = [f"Mean +- std of the task score over {load.seeds} unseen seeds (1000 and up); "
              f"{load.demos} scripted demonstrations per task"
-             + (f" (pushed by up to {load.push_m * 1000:g} mm"
-                + (", only across the tool in contact" if load.push_in_contact == "across" else "")
-                + ")" if load.push_m else "") + ", "
+             + (f" ({'; '.join(how)})" if how else "") + ", "
              f"{load.tokenizer_epochs} + {load.diffusion_epochs} epochs, "
              f"U-Net {','.join(map(str, load.unet_dims))}, "
              f"{'with' if load.cameras else 'without'} the wrist camera"
              + "".join(f"; {t}'s relative actions anchored at the {o}"
-                       for t, o in load.anchors.items() if t in load.tasks) + ".", ""]
+                       for t, o in load.anchors.items() if t in load.tasks)
+             + (f"; training seed {load.train_seed}" if load.train_seed else "") + ".", ""]
     for task, rows in table.items():
         lines += [f"### {task}", "",
                   "| policy | " + " | ".join(load.variations) + " | training |",
@@ -202,11 +255,14 @@ def _plot(table: dict[str, dict[str, dict[str, _Cell]]], load: LearningLoad,
 def run(load: LearningLoad | None = None) -> BenchResult:
     """Record, export, train and evaluate (what exists under ``out`` is reused)."""
     load = load or LearningLoad()
+    from tactar.errors import ConfigError
+
     unknown = [v for v in load.variants if v not in VARIANTS]
     if unknown:
-        from tactar.errors import ConfigError
-
         raise ConfigError(f"unknown variant(s) {unknown}; use {', '.join(VARIANTS)}")
+    odd = [v for v in (*load.variations, *load.demo_variations) if v not in VARIATION_NAMES]
+    if odd or not load.demo_variations:
+        raise ConfigError(f"unknown or no variation(s) {odd}; use {', '.join(VARIATION_NAMES)}")
     reference_us = machine_reference_us()
     t0 = time.perf_counter()
     out = Path(load.out)

@@ -90,6 +90,10 @@ def register(app: typer.Typer) -> None:
         tasks: Annotated[str, typer.Option(help="comma-separated sim tasks")] = "peel,wipe",
         out: Annotated[str, typer.Option(help="results folder (reused when re-run)")] = "results",
         demos: Annotated[int, typer.Option(help="scripted demonstrations per task")] = 20,
+        demo_variations: Annotated[str, typer.Option(
+            help="the perturbations the demonstrations are recorded under, in turn "
+                 "(e.g. none,after-contact: every second one has the object moving in "
+                 "contact)")] = "none",
         push: Annotated[float, typer.Option(
             help="DART-style pushes of the expert's targets, up to this many m")] = 0.008,
         push_in_contact: Annotated[str, typer.Option(
@@ -107,6 +111,8 @@ def register(app: typer.Typer) -> None:
         anchors: Annotated[str, typer.Option(
             "--anchors", help="task=object pairs: relative actions anchored at a tracked "
             "object instead of the TCP ('' for none)")] = "",
+        train_seed: Annotated[int, typer.Option(
+            help="seeds the trainings (another seed: the spread between trainings)")] = 0,
         device: Annotated[str, typer.Option(help="torch device")] = "cpu",
         as_json: JsonOpt = False,
     ) -> None:
@@ -127,11 +133,13 @@ def register(app: typer.Typer) -> None:
 
         load = LearningLoad(
             tasks=split(tasks), out=Path(out), demos=demos, push_m=push, seeds=seeds,
+            demo_variations=split(demo_variations),
             push_in_contact=push_in_contact,
             variants=split(variants), variations=split(variations),
             tokenizer_epochs=tokenizer_epochs, diffusion_epochs=diffusion_epochs,
             unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras,
-            anchors={t.strip(): o.strip() for t, _, o in pairs}, device=device)
+            anchors={t.strip(): o.strip() for t, _, o in pairs}, train_seed=train_seed,
+            device=device)
         print_result(run(load), as_json=as_json)
 
     @bench.command("web")

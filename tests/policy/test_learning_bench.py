@@ -1,6 +1,6 @@
 """``tactar bench learning`` end to end at toy size: demonstrations, one export, a training
 per variant, evaluations per variation, and the tables (markdown, JSON, plot); a second run
-reuses everything it finds."""
+reuses everything it finds, and a run with another load refuses the folder."""
 
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
             "--demos", "2", "--seeds", "1", "--variants", "rdp,dp",
             "--variations", "none,after-contact", "--tokenizer-epochs", "1",
             "--diffusion-epochs", "1", "--unet-dims", "16,32", "--push-in-contact", "across",
+            "--demo-variations", "none,after-contact",
             "--anchors", "peel=cucumber,wipe=vase", "--json"]
     p = subprocess.run(args, capture_output=True, text=True, timeout=500)
     assert p.returncode == 0, p.stdout + p.stderr
@@ -41,8 +42,11 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
         assert load_checkpoint(out / "peel" / variant / "policy.pt")[1].window.anchor == "cucumber"
     from tactar.record import load_episode
 
-    demo = load_episode(next((out / "peel" / "demos").glob("*.mcap")), images=False)
-    assert demo.metadata["push_in_contact"] == "across"
+    demos = [load_episode(f, images=False).metadata
+             for f in sorted((out / "peel" / "demos").glob("*.mcap"))]
+    assert all(m["push_in_contact"] == "across" for m in demos)
+    assert {m["seed"]: m["variation"] for m in demos} == {0: "none", 1: "after-contact"}
+    assert "recorded in turn under none, after-contact" in table
     assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
     stamp = (out / "peel" / "rdp" / "policy.pt").stat().st_mtime_ns
     again = subprocess.run(args, capture_output=True, text=True, timeout=300)
@@ -51,3 +55,35 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
                          timeout=60)
     assert bad.returncode != 0 and "--anchors must look like" in bad.stderr
     assert (out / "peel" / "rdp" / "policy.pt").stat().st_mtime_ns == stamp  # reused
+
+    def with_option(name: str, value: str) -> list[str]:
+        i = args.index(name)
+        return [*args[:i + 1], value, *args[i + 2:]]
+
+    # another load: the folder's demonstrations or trainings do not answer it
+    more = subprocess.run(with_option("--demos", "3"), capture_output=True, text=True,
+                          timeout=60)
+    assert more.returncode != 0 and "demos 2 -> 3" in more.stderr, more.stderr
+    assert "holds the work of another load" in more.stderr
+    assert len(demos) == len(list((out / "peel" / "demos").glob("*.mcap")))  # nothing recorded
+    longer = subprocess.run(with_option("--diffusion-epochs", "2"), capture_output=True,
+                            text=True, timeout=60)
+    assert longer.returncode != 0 and "diffusion_epochs 1 -> 2" in longer.stderr, longer.stderr
+    reseeded = subprocess.run([*args, "--train-seed", "1"], capture_output=True, text=True,
+                              timeout=60)
+    assert reseeded.returncode != 0 and "train_seed 0 -> 1" in reseeded.stderr, reseeded.stderr
+    # more seeds: the evaluations are redone, the trainings kept
+    wider = subprocess.run(with_option("--seeds", "2"), capture_output=True, text=True,
+                           timeout=300)
+    assert wider.returncode == 0, wider.stderr
+    cells = json.loads(wider.stdout.strip().splitlines()[-1])["tables"]["peel"]
+    assert all(len(c["scores"]) == 2 for row in cells.values() for c in row.values())
+    assert (out / "peel" / "rdp" / "policy.pt").stat().st_mtime_ns == stamp
+
+
+def test_learning_benchmark_refuses_an_unknown_variation(tmp_path: Path) -> None:
+    p = subprocess.run([*tactar_command(), "bench", "learning", "--tasks", "peel", "--out",
+                        str(tmp_path / "r"), "--demo-variations", "none,sideways"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0 and "sideways" in p.stderr, p.stderr
+    assert not (tmp_path / "r").exists()  # stopped before recording anything
