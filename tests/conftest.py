@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -14,10 +16,51 @@ SHARED = REPO.parent / "shared"
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+def _machine_slowness() -> float:
+    """How many times slower than the machine the waits were sized on (cv2.cvtColor
+    320x240 in 25 us) this one is, at least 1 and at most 6."""
+    from tactar.bench._util import machine_reference_us
+
+    return min(6.0, max(1.0, machine_reference_us() / 25.0))
+
+
+SLOWNESS = _machine_slowness()
+
+
+def patience(seconds: float) -> float:
+    """A bound on a wait (never a timing assertion), stretched on a slower machine: on one
+    3x slower than the reference, a planner's start, a page's load or a settling arm take
+    3x as long and must not fail a test that checks what happens, not how fast."""
+    return seconds * SLOWNESS
+
+
+def pytest_report_header() -> str:
+    return f"tactar: waits and timeouts stretched x{SLOWNESS:.2f} for this machine's speed"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    base = float(config.getini("timeout") or 300)
+    for item in items:
+        marker = item.get_closest_marker("timeout")
+        seconds = float(marker.args[0]) if marker is not None and marker.args else base
+        item.add_marker(pytest.mark.timeout(patience(seconds)))
+
+
 @pytest.fixture(autouse=True)
 def _isolated_config(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch):
     """Never read or write the developer's real config directory."""
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path_factory.mktemp("xdg-config")))
+
+
+@pytest.fixture(autouse=True)
+def _earlier_tests_heap_frozen() -> Iterator[None]:
+    """Keep the objects of the tests before this one out of the garbage collector's sight
+    while it runs, as ``tactar serve`` does with its start-up heap: a full collection over
+    hundreds of tests' objects stops every thread for most of a second on a slow machine,
+    which an in-process server's 200 ms deadman rightly counts as silence."""
+    gc.freeze()
+    yield
+    gc.unfreeze()
 
 
 def tactar_command() -> list[str]:

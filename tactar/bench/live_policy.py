@@ -20,6 +20,7 @@ from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us
 
 TARGET_JITTER_P99_MS = 2.0
+STARTUP_TIMEOUT_S = 120.0
 
 
 def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> BenchResult:
@@ -39,6 +40,13 @@ def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> 
         with ServerThread(settings, rig=build_rig(settings)) as srv:
             live = srv.core.policy
             assert live is not None
+            # the measured window starts at the first fast step: the planner's process
+            # imports torch and loads the checkpoint first (seconds on a slow machine)
+            t0 = time.monotonic()
+            while (not live.stats.steps and not live.stopped
+                   and time.monotonic() - t0 < STARTUP_TIMEOUT_S):
+                time.sleep(0.05)
+            startup_s = time.monotonic() - t0
             time.sleep(seconds)
             stats, stopped = live.stats, live.stopped
             plan_ms = list(stats.plan_ms)
@@ -57,6 +65,7 @@ def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> 
         f"{steps} fast steps at {policy.features.rate_hz:g} Hz, {plans} plans "
         f"({rate:.2f} plans/s), slow policy p50 {np.median(plan_ms):.1f} ms per plan; "
         f"{share:.0%} of the steps ran while a plan was being sampled",
+        f"the first fast step came {startup_s:.1f} s after the server started",
         f"policy stopped: {stopped}" if stopped else "the policy ran to the end",
         ("the fast loop ran with real-time priority (SCHED_FIFO)" if realtime else
          "the fast loop ran WITHOUT real-time priority (not permitted here): expect a few ms"),
@@ -64,10 +73,11 @@ def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> 
     ]
     return BenchResult(
         title=(f"live policy benchmark: tactar serve --task {task} --policy {checkpoint} "
-               f"(both pads, no cameras, no controller) for {seconds:g} s; {os.cpu_count()} cores"),
+               f"(both pads, no cameras, no controller) for {seconds:g} s from its first step; "
+               f"{os.cpu_count()} cores"),
         figures=figures, notes=notes,
-        data={"task": task, "seconds": seconds, "steps": steps, "plans": plans,
-              "plan_ms": plan_ms, "jitter_p99_planning_ms": planning,
+        data={"task": task, "seconds": seconds, "startup_s": startup_s, "steps": steps,
+              "plans": plans, "plan_ms": plan_ms, "jitter_p99_planning_ms": planning,
               "jitter_p99_idle_ms": idle, "stopped": stopped, "realtime": realtime,
               "cpu_count": os.cpu_count()},
         reference_us=reference_us,

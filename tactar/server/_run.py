@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import logging
 import re
 import socket
@@ -168,15 +169,16 @@ def serve(settings: ServeSettings, *, rig: Rig | None = None,
     cert = ensure_certificate(settings.resolved_config_dir() / "tls") if settings.tls else None
     app = create_app(settings, rig=rig)
     server = uvicorn.Server(_uvicorn_config(app, settings, cert))
-    if on_ready is not None:
-        original_startup = server.startup
+    original_startup = server.startup
 
-        async def startup(sockets: list[socket.socket] | None = None) -> None:
-            await original_startup(sockets=sockets)
-            if server.started:
+    async def startup(sockets: list[socket.socket] | None = None) -> None:
+        await original_startup(sockets=sockets)
+        if server.started:
+            freeze_startup_heap()
+            if on_ready is not None:
                 on_ready(app.state.token, cert)
 
-        server.startup = startup  # type: ignore[method-assign]
+    server.startup = startup  # type: ignore[method-assign]
     sock = listen_socket(settings)
     try:
         with contextlib.suppress(KeyboardInterrupt):  # uvicorn re-raises Ctrl-C after shutdown
@@ -184,6 +186,15 @@ def serve(settings: ServeSettings, *, rig: Rig | None = None,
     finally:
         sock.close()
         _close_core(app)
+
+
+def freeze_startup_heap() -> None:
+    """Keep what start-up made (modules, the MuJoCo model, a policy) out of the garbage
+    collector's sight: a full collection walks every object with every thread stopped, tens
+    of ms on a slow machine (hundreds in a big process), which the 200 ms deadman and the
+    fast loop feel. What the running server allocates is collected as before."""
+    gc.collect()
+    gc.freeze()
 
 
 def _close_core(app: FastAPI) -> None:

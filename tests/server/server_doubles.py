@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import httpx
 import numpy as np
 
 from tactar.camera import Frame, FrameSource
@@ -15,6 +16,7 @@ from tactar.server import ArrowFeed, ArrowSample, ServeSettings
 from tactar.server import protocol as p
 from tactar.server.protocol import BinaryFrame, unpack_binary
 from tactar.tactile._types import ArrowField
+from tests.conftest import patience
 
 TOKEN = "test-token-0123"
 
@@ -100,6 +102,12 @@ def make_settings(tmp_path: Path, **overrides: object) -> ServeSettings:
     return ServeSettings.model_validate(data)
 
 
+HTTP = httpx.Client(timeout=10)
+"""One client for every test's HTTP reads: a fresh ``httpx.get`` builds a TLS context each
+time (100-170 ms on a slow machine), long enough for a test that reads the state between
+controller frames to go silent past the 200 ms deadman."""
+
+
 def hello(**kw: object) -> str:
     return json.dumps({"type": "hello", "schema": p.SCHEMA_VERSION, "client": "pytest", **kw})
 
@@ -150,7 +158,7 @@ class WsClient:
     def next_json(self, kind: str, *, timeout_s: float = 10.0,
                   where: Callable[[dict], bool] | None = None) -> dict:
         """The next JSON message of ``type == kind`` (and ``where``), skipping others."""
-        deadline = time.monotonic() + timeout_s
+        deadline = time.monotonic() + patience(timeout_s)
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -163,7 +171,7 @@ class WsClient:
 
     def next_binary(self, *, timeout_s: float = 10.0, name: str | None = None) -> BinaryFrame:
 
-        deadline = time.monotonic() + timeout_s
+        deadline = time.monotonic() + patience(timeout_s)
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
@@ -186,7 +194,7 @@ class WsClient:
 
 def wait_for(predicate: Callable[[], object], *, timeout_s: float = 10.0) -> object:
     """Poll until ``predicate()`` is truthy (not a timing assertion: a generous bound)."""
-    deadline = time.monotonic() + timeout_s
+    deadline = time.monotonic() + patience(timeout_s)
     while time.monotonic() < deadline:
         value = predicate()
         if value:

@@ -11,13 +11,13 @@ import struct
 import time
 from pathlib import Path
 
-import httpx
 import pytest
 from websockets.exceptions import ConnectionClosed
 
 from tactar.server import CameraFeed, Rig, ServerThread
 from tactar.tactile._profile import load_profile
 from tests.server.server_doubles import (
+    HTTP,
     TOKEN,
     ManualFeed,
     PatternCamera,
@@ -48,7 +48,7 @@ def engage(ws: WsClient) -> int:
 
 
 def still_up(server: ServerThread) -> dict:
-    r = httpx.get(f"{server.url}/api/state", timeout=10)
+    r = HTTP.get(f"{server.url}/api/state", timeout=10)
     assert r.status_code == 200
     return r.json()
 

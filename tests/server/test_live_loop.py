@@ -16,13 +16,13 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import pytest
 from websockets.exceptions import InvalidStatus
 
 from tactar.server import CameraFeed, Rig, ServerThread
 from tactar.tactile._profile import load_profile
 from tests.server.server_doubles import (
+    HTTP,
     TOKEN,
     ManualFeed,
     PatternCamera,
@@ -57,7 +57,7 @@ class Pacer(threading.Thread):
 
 
 def state(server: ServerThread) -> dict:
-    r = httpx.get(f"{server.url}/api/state", timeout=10)
+    r = HTTP.get(f"{server.url}/api/state", timeout=10)
     assert r.status_code == 200
     return r.json()
 
@@ -106,7 +106,7 @@ def test_a_stalled_control_loop_holds_the_arms_and_says_so(
             server.core.control.submit(time.sleep, 1.2)
             wait_for(lambda: state(server)["fault"], timeout_s=5)
             during = state(server)
-            health = httpx.get(f"{server.url}/api/health", timeout=10)
+            health = HTTP.get(f"{server.url}/api/health", timeout=10)
             holds_during = robot.calls.count(("hold", "main"))
             wait_for(lambda: not state(server)["fault"], timeout_s=5)
             after = ws.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])

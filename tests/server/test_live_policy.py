@@ -11,7 +11,6 @@ import threading
 import time
 from pathlib import Path
 
-import httpx
 import numpy as np
 import pytest
 
@@ -19,14 +18,22 @@ from tactar.errors import ConfigError
 from tactar.record import load_episode
 from tactar.server import ServerThread, build_rig
 from tests.conftest import tactar_command
-from tests.server.server_doubles import TOKEN, WsClient, hello, make_settings, wait_for, xr_frame
+from tests.server.server_doubles import (
+    HTTP,
+    TOKEN,
+    WsClient,
+    hello,
+    make_settings,
+    wait_for,
+    xr_frame,
+)
 
 pytest.importorskip("mujoco")
 pytest.importorskip("torch")
 
 
 def arm_state(srv: ServerThread) -> dict:
-    return httpx.get(f"{srv.url}/api/state").json()["arms"]["main"]
+    return HTTP.get(f"{srv.url}/api/state").json()["arms"]["main"]
 
 
 def tcp(srv: ServerThread) -> np.ndarray:
@@ -240,5 +247,7 @@ def test_bench_live_policy_measures_the_fast_loop(trained) -> None:
 
     result = run(trained.checkpoint.parent, task="wipe", seconds=5.0)
     assert [f.unit for f in result.figures] == ["ms", "ms"]
-    assert result.data["steps"] > 20 and result.data["plans"] >= 2  # startup takes a while
+    # the 5 s are counted from the first fast step, however long the planner took to start
+    assert 0 < result.data["startup_s"] < 120
+    assert result.data["steps"] > 20 and result.data["plans"] >= 2
     assert all(np.isfinite(f.value) and f.value >= 0 for f in result.figures)

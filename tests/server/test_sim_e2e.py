@@ -6,12 +6,19 @@ import contextlib
 import time
 from pathlib import Path
 
-import httpx
 import numpy as np
 import pytest
 
 from tactar.server import ServerThread, build_rig
-from tests.server.server_doubles import TOKEN, WsClient, hello, make_settings, wait_for, xr_frame
+from tests.server.server_doubles import (
+    HTTP,
+    TOKEN,
+    WsClient,
+    hello,
+    make_settings,
+    wait_for,
+    xr_frame,
+)
 
 pytest.importorskip("mujoco")
 
@@ -24,25 +31,31 @@ def sim_server(tmp_path: Path):
 
 
 def tcp(srv: ServerThread) -> np.ndarray:
-    return np.array(httpx.get(f"{srv.url}/api/state").json()["arms"]["main"]["tcp"]["position"])
+    return np.array(HTTP.get(f"{srv.url}/api/state").json()["arms"]["main"]["tcp"]["position"])
 
 
 def state_of(srv: ServerThread) -> dict:
-    return httpx.get(f"{srv.url}/api/state").json()["arms"]["main"]
+    return HTTP.get(f"{srv.url}/api/state").json()["arms"]["main"]
 
 
 def stroke(ws: WsClient, srv: ServerThread, seq: int) -> tuple[np.ndarray, str, int]:
-    """Release, press the grip, move the hand 3 cm forward; returns (TCP motion, fault)."""
+    """Release, press the grip, move the hand 3 cm forward, release; returns (TCP motion,
+    fault). The state is read while released: a read between frames is silence."""
     ws.send(xr_frame(seq))
-    ws.send(xr_frame(seq + 1, grip=True))
-    seq += 2
+    seq += 1
     time.sleep(0.05)
     start = tcp(srv)
+    ws.send(xr_frame(seq, grip=True))
+    seq += 1
     for k in range(1, 61):
         z = -0.3 - 0.03 * min(1.0, k / 24)  # XR -z is forward; 0.15 m/s at 120 Hz
         ws.send(xr_frame(seq, grip=True).replace("1.0, -0.3]", f"1.0, {z}]"))
         seq += 1
         time.sleep(1 / 120)
+    ws.send(xr_frame(seq).replace("1.0, -0.3]", "1.0, -0.33]"))  # let go where the hand is
+    seq += 1
+    ws.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])
+    time.sleep(0.1)  # the arm settles where it was let go
     return tcp(srv) - start, state_of(srv)["fault"], seq
 
 
@@ -59,12 +72,15 @@ def test_clutch_moves_the_simulated_tcp_and_arrows_stream(sim_server: ServerThre
         time.sleep(0.1)
         np.testing.assert_allclose(tcp(sim_server), start, atol=1e-3)
         # hand 3 cm forward: the TCP follows towards robot +x. A machine so loaded that the
-        # uplink stalls for 200 ms trips the deadman (correctly): then try the stroke again.
+        # uplink stalls for 200 ms trips the deadman (correctly): then let it settle and try
+        # the stroke again.
         seq = 2
-        for _attempt in range(5):
+        for _attempt in range(8):
             moved, fault, seq = stroke(ws, sim_server, seq)
             if not fault.startswith("deadman"):
                 break
+            ws.drain()
+            time.sleep(0.5)
         assert fault == "", fault
         assert moved[0] > 0.025 and abs(moved[1]) < 0.005 and abs(moved[2]) < 0.005
         # release: the arm holds where it is
@@ -84,8 +100,8 @@ def test_client_vanishing_mid_clutch_holds_the_simulated_arm(sim_server: ServerT
         ws.send(xr_frame(seq, grip=True, dx=0.0005 * seq))
         time.sleep(1 / 120)
     ws.ws.socket.close()
-    wait_for(lambda: httpx.get(f"{sim_server.url}/api/state").json()["controller_id"] is None)
-    state = httpx.get(f"{sim_server.url}/api/state").json()["arms"]["main"]
+    wait_for(lambda: HTTP.get(f"{sim_server.url}/api/state").json()["controller_id"] is None)
+    state = HTTP.get(f"{sim_server.url}/api/state").json()["arms"]["main"]
     assert state["engaged"] is False and state["holding"] is True
     p1 = tcp(sim_server)
     time.sleep(0.3)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import patience
 from tests.web.web_harness import (
     CHROMIUM_ARGS,
     LiveServer,
@@ -61,6 +62,7 @@ def browser():
 def page(browser):
     """A fresh page; console errors and page errors are collected in ``page.errors``."""
     ctx = browser.new_context(viewport={"width": 480, "height": 320})
+    ctx.set_default_timeout(patience(30_000))  # playwright's own default, for this machine
     pg = ctx.new_page()
     pg.errors = []
     pg.on("pageerror", lambda e: pg.errors.append(f"pageerror: {e}"))

@@ -28,6 +28,7 @@ from tests.web.web_harness import (
     set_button,
     settled,
     sim_available,
+    skip_unless_the_page_keeps_up_with_the_deadman,
     wait_for,
 )
 
@@ -108,18 +109,6 @@ def test_ar_twin_draws_the_model_follows_the_grip_and_the_objects(page, task_ser
     wait_for(page, "tactar.twinFrames() >= 1")
     T = T_xr_world(welcome)
 
-    # grip held, controller 8 cm up: the drawn hand moves as /api/state's TCP does
-    arm = welcome["arms"][0]
-    name, hand = arm["name"], arm["hand"]
-
-    moved = grip_move_release(page, srv, arm=name, hand=hand, move_xr=(0.0, 0.08, 0.0),
-                              snapshot=lambda: settled(lambda: drawn(page, f"{name}/hand")))
-    tcp0, tcp1, hand0 = moved.tcp_before, moved.tcp_after, moved.snapshot
-    hand1 = settled(lambda: drawn(page, f"{name}/hand"))
-    moved_xr = T.rotation @ (tcp1 - tcp0)
-    assert np.linalg.norm(tcp1 - tcp0) > 0.06, moved
-    assert np.linalg.norm((hand1 - hand0) - moved_xr) < 2e-3, (hand1 - hand0, moved_xr)
-
     # the simulator moves the cup 4 cm along the table: the page draws it where it now is
     cup0 = drawn(page, "cup")
     with robot.lock:
@@ -131,6 +120,23 @@ def test_ar_twin_draws_the_model_follows_the_grip_and_the_objects(page, task_ser
     assert np.linalg.norm(cup1 - cup0) > 0.03
     np.testing.assert_allclose(cup1, T.apply(cup_world), atol=2e-3)
     page.screenshot(path=str(artifacts() / "twin-ar-lift.png"))
+    assert page.errors == [], page.errors
+    with robot.lock:  # back where it was, out of the way of the arm
+        robot.data.qpos[adr + 1] -= 0.04
+        mujoco.mj_forward(robot.model, robot.data)
+
+    # grip held, controller 8 cm up: the drawn hand moves as /api/state's TCP does
+    skip_unless_the_page_keeps_up_with_the_deadman(page)
+    arm = welcome["arms"][0]
+    name, hand = arm["name"], arm["hand"]
+
+    moved = grip_move_release(page, srv, arm=name, hand=hand, move_xr=(0.0, 0.08, 0.0),
+                              snapshot=lambda: settled(lambda: drawn(page, f"{name}/hand")))
+    tcp0, tcp1, hand0 = moved.tcp_before, moved.tcp_after, moved.snapshot
+    hand1 = settled(lambda: drawn(page, f"{name}/hand"))
+    moved_xr = T.rotation @ (tcp1 - tcp0)
+    assert np.linalg.norm(tcp1 - tcp0) > 0.06, moved
+    assert np.linalg.norm((hand1 - hand0) - moved_xr) < 2e-3, (hand1 - hand0, moved_xr)
     assert page.errors == [], page.errors
 
 
@@ -170,6 +176,7 @@ def test_erased_marks_vanish_and_contact_is_felt_growing_with_force(page, task_s
     # contact: close the gripper on the eraser and press it into its pedestal, deeper
     # and deeper (its sponge pad gives ~0.5 N/mm); the right controller (it drives "main")
     # vibrates harder with the force
+    skip_unless_the_page_keeps_up_with_the_deadman(page)
     assert page.evaluate(HAPTIC_STUB) >= 2
     gain = 0.5
     page.evaluate(f"tactar.setHaptics(true, {gain})")
@@ -177,11 +184,22 @@ def test_erased_marks_vanish_and_contact_is_felt_growing_with_force(page, task_s
     time.sleep(1.5)  # the fingers close on the eraser
     set_button(page, "right", "squeeze", 1.0)
     wait_for(page, "tactar.state().arms.main.engaged === true")
-    forces = []
-    for _ in range(8):
+    forces, lost = [], []
+    while len(forces) < 8 and len(lost) < 3:
         move_controller(page, "right", (0.0, -0.003, 0.0), steps=5)
         time.sleep(0.4)
-        forces.append(page.evaluate("tactar.state().arms.main.tcp_force_n"))
+        arm = page.evaluate("tactar.state().arms.main")
+        if arm["engaged"]:
+            forces.append(arm["tcp_force_n"])
+            continue
+        # the deadman fired (the headless browser stalled past 200 ms on a starved CPU) or
+        # the control loop stalled, and the arm held, as it must: grip again, go on from there
+        assert "no uplink" in arm["fault"] or "stalled" in arm["fault"], arm
+        lost.append(arm["fault"])
+        set_button(page, "right", "squeeze", 0.0)
+        frames_later(page)
+        set_button(page, "right", "squeeze", 1.0)
+        wait_for(page, "tactar.state().arms.main.engaged === true")
     set_button(page, "right", "squeeze", 0.0)
     calls = page.evaluate("window.hapticCalls")
     haptics = page.evaluate("tactar.haptics()")

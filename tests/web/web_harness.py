@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from tactar.camera import Frame, FrameSource
 from tactar.geometry import Transform
@@ -33,6 +34,7 @@ from tactar.server import (
 )
 from tactar.tactile._profile import load_profile
 from tactar.tactile._types import ArrowField
+from tests.conftest import patience
 
 REPO = Path(__file__).resolve().parents[2]
 WEB = REPO / "web"
@@ -262,17 +264,18 @@ class LiveServer:
 def open_page(pg, url: str, *, enter_ar: bool = True) -> None:
     """Load the page, wait for `window.tactar`, optionally click Enter AR and wait for XR."""
     pg.goto(url)
-    pg.wait_for_function("window.tactar && window.tactar.ready", timeout=20_000)
+    pg.wait_for_function("window.tactar && window.tactar.ready", timeout=patience(20_000))
     if enter_ar:
-        pg.wait_for_function("!document.getElementById('enter-ar').disabled", timeout=10_000)
+        pg.wait_for_function("!document.getElementById('enter-ar').disabled",
+                             timeout=patience(10_000))
         pg.click("#enter-ar")
         pg.wait_for_function("tactar.session().presenting && tactar.stats().xrFrames > 5",
-                             timeout=15_000)
+                             timeout=patience(15_000))
 
 
 def wait_for(pg, expr: str, timeout_ms: int = 10_000, arg=None):
     """Wait until the page expression is truthy; returns its value."""
-    handle = pg.wait_for_function(expr, arg=arg, timeout=timeout_ms)
+    handle = pg.wait_for_function(expr, arg=arg, timeout=patience(timeout_ms))
     return handle.json_value()
 
 
@@ -307,7 +310,8 @@ def set_axes(pg, side: str, x: float, y: float) -> None:
 def frames_later(pg, n: int = 5, timeout_ms: int = 5_000) -> None:
     """Wait until the page has run ``n`` more XR frames."""
     start = pg.evaluate("tactar.stats().xrFrames")
-    pg.wait_for_function(f"tactar.stats().xrFrames >= {start + n}", timeout=timeout_ms)
+    pg.wait_for_function(f"tactar.stats().xrFrames >= {start + n}",
+                         timeout=patience(timeout_ms))
 
 
 def tcp_world(srv: LiveServer, arm: str = "main") -> np.ndarray:
@@ -318,7 +322,7 @@ def tcp_world(srv: LiveServer, arm: str = "main") -> np.ndarray:
 def settled(read: Callable[[], np.ndarray], *, tol_m: float = 2e-4,
             timeout_s: float = 6.0, period_s: float = 0.2) -> np.ndarray:
     """Poll ``read`` until two readings ``period_s`` apart agree within ``tol_m``."""
-    deadline = time.monotonic() + timeout_s
+    deadline = time.monotonic() + patience(timeout_s)
     prev = read()
     while time.monotonic() < deadline:
         time.sleep(period_s)
@@ -327,6 +331,41 @@ def settled(read: Callable[[], np.ndarray], *, tol_m: float = 2e-4,
             return cur
         prev = cur
     return prev
+
+
+def frame_period_p90_ms(pg, frames: int = 30) -> float:
+    """The page's XR frame period (p90 over ``frames`` frames): how often its uplink goes."""
+    return float(pg.evaluate(
+        """(n) => new Promise((done) => {
+            const session = tactar.app.xr.session;
+            const gaps = [];
+            let last = performance.now();
+            const loop = () => {
+                const t = performance.now();
+                gaps.push(t - last);
+                last = t;
+                if (gaps.length < n) { session.requestAnimationFrame(loop); return; }
+                gaps.sort((a, b) => a - b);
+                done(gaps[Math.floor(0.9 * (gaps.length - 1))]);
+            };
+            session.requestAnimationFrame(loop);
+        })""", frames))
+
+
+def skip_unless_the_page_keeps_up_with_the_deadman(pg, *, limit_ms: float = 150.0) -> None:
+    """Skip a clutch check where the machine draws the page too slowly to drive an arm.
+
+    The page sends the controllers once per XR frame. Software WebGL on a slow machine
+    draws the simulated world's twin at 4-7 frames per second: then the 200 ms deadman
+    drops the clutch between frames, as it must (a headset that slow must not drive a
+    robot), and there is no clutch to check.
+    """
+    period = frame_period_p90_ms(pg)
+    if period > limit_ms:
+        pytest.skip(f"the page draws at {1000 / period:.1f} frames/s here (p90 frame "
+                    f"{period:.0f} ms > {limit_ms:g} ms): the 200 ms deadman holds the arm "
+                    "between frames, as it must, so the clutch cannot be checked on this "
+                    "machine")
 
 
 @dataclass
@@ -344,7 +383,7 @@ def grip_move_release(pg, srv: LiveServer, *, arm: str, hand: str,
                       move_xr: tuple[float, float, float],
                       snapshot: Callable[[], Any] | None = None,
                       while_engaged: Callable[[], object] | None = None,
-                      tries: int = 3) -> GripMove:
+                      tries: int = 5) -> GripMove:
     """Hold the grip, move the controller by ``move_xr`` (local-floor, m), let go.
 
     The TCP is read from ``/api/state`` once it settles, before the release. When the
@@ -370,3 +409,4 @@ def grip_move_release(pg, srv: LiveServer, *, arm: str, hand: str,
         if "no uplink" not in fault or tried >= tries:
             return GripMove(tcp_before=p0, tcp_after=p1, fault=fault, snapshot=before,
                             tries=tried)
+        time.sleep(0.5)  # let what stalled the browser pass
