@@ -173,7 +173,8 @@ def api_state(core: ServerCore) -> ApiState:
             for s in list(core.downlink.sensors.values())
         },
         recording=snap.recording if snap is not None else core.recording_status(),
-        controller_id=core.arbiter.controller_id,
+        # the tick's, as the arms are: never "no controller" with an arm still engaged
+        controller_id=snap.controller_id if snap is not None else core.arbiter.controller_id,
         clients=[
             ClientView(id=c.id, role=c.role, client=c.label, sent=c.stats.sent,
                        dropped=c.stats.dropped, uplink_dropped=c.stats.uplink_dropped,
