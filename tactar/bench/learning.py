@@ -34,6 +34,7 @@ import numpy as np
 
 from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us
+from tactar.errors import ConfigError
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "rdp": {},
@@ -113,8 +114,6 @@ def _claim(folder: Path, key: dict[str, Any]) -> None:
         old = json.loads(path.read_text())
         changed = [f"{k} {old.get(k)!r} -> {v!r}" for k, v in key.items() if old.get(k) != v]
         if changed:
-            from tactar.errors import ConfigError
-
             raise ConfigError(
                 f"{folder} holds the work of another load ({'; '.join(changed)}): give a "
                 f"fresh --out, or delete {folder} to redo it")
@@ -255,8 +254,6 @@ def _plot(table: dict[str, dict[str, dict[str, _Cell]]], load: LearningLoad,
 def run(load: LearningLoad | None = None) -> BenchResult:
     """Record, export, train and evaluate (what exists under ``out`` is reused)."""
     load = load or LearningLoad()
-    from tactar.errors import ConfigError
-
     unknown = [v for v in load.variants if v not in VARIANTS]
     if unknown:
         raise ConfigError(f"unknown variant(s) {unknown}; use {', '.join(VARIANTS)}")
