@@ -108,6 +108,23 @@ time (100-170 ms on a slow machine), long enough for a test that reads the state
 controller frames to go silent past the 200 ms deadman."""
 
 
+def server_state(url: str) -> dict:
+    """``GET /api/state`` of the server at ``url`` (a ServerThread's ``.url``)."""
+    r = HTTP.get(f"{url}/api/state")
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def arm_state(url: str, arm: str = "main") -> dict:
+    """One arm's entry of ``/api/state``."""
+    return server_state(url)["arms"][arm]
+
+
+def tcp_position(url: str, arm: str = "main") -> np.ndarray:
+    """The arm's measured TCP position (m, robot world frame) from ``/api/state``."""
+    return np.asarray(arm_state(url, arm)["tcp"]["position"], dtype=np.float64)
+
+
 def hello(**kw: object) -> str:
     return json.dumps({"type": "hello", "schema": p.SCHEMA_VERSION, "client": "pytest", **kw})
 

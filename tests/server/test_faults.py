@@ -17,13 +17,13 @@ from websockets.exceptions import ConnectionClosed
 from tactar.server import CameraFeed, Rig, ServerThread
 from tactar.tactile._profile import load_profile
 from tests.server.server_doubles import (
-    HTTP,
     TOKEN,
     ManualFeed,
     PatternCamera,
     WsClient,
     hello,
     make_settings,
+    server_state,
     wait_for,
     xr_frame,
 )
@@ -48,9 +48,7 @@ def engage(ws: WsClient) -> int:
 
 
 def still_up(server: ServerThread) -> dict:
-    r = HTTP.get(f"{server.url}/api/state", timeout=10)
-    assert r.status_code == 200
-    return r.json()
+    return server_state(server.url)
 
 
 @pytest.mark.parametrize(

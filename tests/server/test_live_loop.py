@@ -29,6 +29,7 @@ from tests.server.server_doubles import (
     WsClient,
     hello,
     make_settings,
+    server_state,
     wait_for,
     xr_frame,
 )
@@ -54,12 +55,6 @@ class Pacer(threading.Thread):
         self.halt.set()
         self.join(timeout=5)
         return self.seq
-
-
-def state(server: ServerThread) -> dict:
-    r = HTTP.get(f"{server.url}/api/state", timeout=10)
-    assert r.status_code == 200
-    return r.json()
 
 
 def faults_seen(ws: WsClient, seconds: float) -> list[str]:
@@ -104,11 +99,11 @@ def test_a_stalled_control_loop_holds_the_arms_and_says_so(
         pacer.start()
         try:
             server.core.control.submit(time.sleep, 1.2)
-            wait_for(lambda: state(server)["fault"], timeout_s=5)
-            during = state(server)
+            wait_for(lambda: server_state(server.url)["fault"], timeout_s=5)
+            during = server_state(server.url)
             health = HTTP.get(f"{server.url}/api/health", timeout=10)
             holds_during = robot.calls.count(("hold", "main"))
-            wait_for(lambda: not state(server)["fault"], timeout_s=5)
+            wait_for(lambda: not server_state(server.url)["fault"], timeout_s=5)
             after = ws.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])
         finally:
             pacer.stop()
@@ -123,7 +118,7 @@ def test_rest_state_answers_while_the_control_thread_is_busy(server: ServerThrea
     server.core.control.submit(time.sleep, 0.4)
     time.sleep(0.05)
     t0 = time.monotonic()
-    body = state(server)
+    body = server_state(server.url)
     assert time.monotonic() - t0 < 0.35  # it did not wait for the control thread
     assert "main" in body["arms"] and body["control"]["alive"]
 
@@ -155,14 +150,14 @@ def test_a_tokenless_ping_flood_does_not_starve_the_controller(
         flood_thread.start()
         try:
             faults = faults_seen(ws, 1.5)
-            body = state(server)
+            body = server_state(server.url)
         finally:
             stop.set()
             last = pacer.stop()
             flooder.ws.socket.shutdown(socket.SHUT_RDWR)  # it may be blocked in a send
             flood_thread.join(timeout=5)
         echo = ws.next_json("state", where=lambda m: m["echo"] and m["echo"]["seq"] == last - 1)
-        dropped = next(c for c in state(server)["clients"]
+        dropped = next(c for c in server_state(server.url)["clients"]
                        if c["role"] == "control")["uplink_dropped"]
     flood_client = next(c for c in body["clients"] if c["role"] == "watch")
     assert faults == [], faults
@@ -202,10 +197,10 @@ def test_a_client_that_stops_reading_is_dropped(camera_server: ServerThread) -> 
     sock = _raw_ws(camera_server.port)
     try:
         wait_for(lambda: any(c["client"] == "never-reads"
-                             for c in state(camera_server)["clients"]), timeout_s=5)
+                             for c in server_state(camera_server.url)["clients"]), timeout_s=5)
         t0 = time.monotonic()
         wait_for(lambda: not any(c["client"] == "never-reads"
-                                 for c in state(camera_server)["clients"]), timeout_s=10)
+                                 for c in server_state(camera_server.url)["clients"]), timeout_s=10)
         assert time.monotonic() - t0 < 10.0
         # and the server keeps serving the others
         with WsClient(camera_server.ws_url) as ws:
@@ -290,7 +285,7 @@ def test_a_calibration_far_away_is_refused_and_not_saved(server: ServerThread,
     assert err["code"] == "invalid_value" and "5 m" in err["message"]
     assert err2["code"] == "invalid_value"
     assert not (tmp_path / "calibration" / "xr_world.json").exists()
-    assert state(server)["calibration"]["default"] is True
+    assert server_state(server.url)["calibration"]["default"] is True
 
 
 def test_a_client_that_keeps_flooding_is_disconnected(tmp_path: Path) -> None:
@@ -309,7 +304,7 @@ def test_a_client_that_keeps_flooding_is_disconnected(tmp_path: Path) -> None:
         except Exception:
             closed_with = flooder.ws.protocol.close_rcvd
         assert closed_with is not None and closed_with.code == 1008
-        assert state(srv)["clients"] == []
+        assert server_state(srv.url)["clients"] == []
         with WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:  # the others are fine
             ws.send(hello())
             assert ws.next_json("welcome")["role"] == "control"

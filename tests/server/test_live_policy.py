@@ -19,25 +19,18 @@ from tactar.record import load_episode
 from tactar.server import ServerThread, build_rig
 from tests.conftest import tactar_command
 from tests.server.server_doubles import (
-    HTTP,
     TOKEN,
     WsClient,
+    arm_state,
     hello,
     make_settings,
+    tcp_position,
     wait_for,
     xr_frame,
 )
 
 pytest.importorskip("mujoco")
 pytest.importorskip("torch")
-
-
-def arm_state(srv: ServerThread) -> dict:
-    return HTTP.get(f"{srv.url}/api/state").json()["arms"]["main"]
-
-
-def tcp(srv: ServerThread) -> np.ndarray:
-    return np.asarray(arm_state(srv)["tcp"]["position"])
 
 
 @pytest.fixture
@@ -51,7 +44,7 @@ def policy_server(tmp_path: Path, trained):
 
 def test_the_policy_drives_the_arm_and_its_plans_reach_the_page(policy_server) -> None:
     srv = policy_server
-    start = tcp(srv)
+    start = tcp_position(srv.url)
     with WsClient(f"{srv.ws_url}?token={TOKEN}") as ws, \
             WsClient(srv.ws_url) as tokenless:  # two watchers, one without the token
         ws.send(hello(want_control=False))
@@ -67,9 +60,10 @@ def test_the_policy_drives_the_arm_and_its_plans_reach_the_page(policy_server) -
         # the page draws both)
         tcp_xr = np.asarray(state["arms"]["main"]["T_xr_tcp"]["position"])
         assert np.linalg.norm(np.asarray(plan["points_xr"][plan["skipped"]]) - tcp_xr) < 0.01
-        assert wait_for(lambda: arm_state(srv)["driver"] == "policy")
+        assert wait_for(lambda: arm_state(srv.url)["driver"] == "policy")
         time.sleep(2.0)
-    assert np.linalg.norm(tcp(srv) - start) > 0.005, "the arm moved with no controller input"
+    moved = np.linalg.norm(tcp_position(srv.url) - start)
+    assert moved > 0.005, "the arm moved with no controller input"
     stats = srv.core.policy.stats
     assert stats.plans >= 2 and stats.steps > 20
     # the fast loop kept stepping while the slow policy planned in its own process
@@ -103,25 +97,25 @@ class SteadyController:
 
 def test_grip_takes_the_arm_over_and_release_hands_it_back(policy_server) -> None:
     srv = policy_server
-    assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=30)
+    assert wait_for(lambda: arm_state(srv.url)["driver"] == "policy", timeout_s=30)
     with WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
         ws.send(hello())
         ws.next_json("welcome")
         ws.send('{"type": "command", "name": "start_episode"}')
         with SteadyController(ws) as hand:  # 60 Hz whatever the test waits on (deadman)
             time.sleep(0.1)  # the controller, grip released: the policy keeps the arm
-            assert arm_state(srv)["driver"] == "policy"
+            assert arm_state(srv.url)["driver"] == "policy"
             hand.frame = {"grip": True}
-            assert wait_for(lambda: arm_state(srv)["driver"] == "teleop")
-            p0 = tcp(srv)
+            assert wait_for(lambda: arm_state(srv.url)["driver"] == "teleop")
+            p0 = tcp_position(srv.url)
             for k in range(80):  # hand 3 cm to the left in local-floor: robot +y, then still
                 hand.frame = {"grip": True, "dx": -0.03 * min(1.0, k / 30)}
                 time.sleep(1 / 60)
             time.sleep(0.3)
-            moved, fault = tcp(srv) - p0, arm_state(srv)["fault"]
-            assert moved[1] > 0.02 and fault == "", (moved, arm_state(srv))
+            moved, fault = tcp_position(srv.url) - p0, arm_state(srv.url)["fault"]
+            assert moved[1] > 0.02 and fault == "", (moved, arm_state(srv.url))
             hand.frame = {"dx": -0.03}  # release: the policy re-plans from here, drives again
-            assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=5)
+            assert wait_for(lambda: arm_state(srv.url)["driver"] == "policy", timeout_s=5)
             time.sleep(0.5)
         ws.send('{"type": "command", "name": "stop_episode"}')
         assert wait_for(lambda: len(srv.core.rig.recorder.saved) == 1, timeout_s=10)
@@ -166,7 +160,7 @@ def test_grip_takes_the_arm_over_and_release_hands_it_back(policy_server) -> Non
 
 def test_b_stops_the_policy_the_arm_holds_and_b_resumes_it(policy_server) -> None:
     srv = policy_server
-    assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=30)
+    assert wait_for(lambda: arm_state(srv.url)["driver"] == "policy", timeout_s=30)
     with WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
         ws.send(hello())
         ws.next_json("welcome")
@@ -174,13 +168,13 @@ def test_b_stops_the_policy_the_arm_holds_and_b_resumes_it(policy_server) -> Non
         ws.send(xr_frame(1, buttons={"secondary": True}))
         event = ws.next_json("event", where=lambda m: m["name"] == "policy")
         assert "B" in event["detail"]["stopped"]
-        assert wait_for(lambda: arm_state(srv)["driver"] == "hold")
-        p0 = tcp(srv)
+        assert wait_for(lambda: arm_state(srv.url)["driver"] == "hold")
+        p0 = tcp_position(srv.url)
         time.sleep(0.5)
-        assert np.linalg.norm(tcp(srv) - p0) < 2e-3
+        assert np.linalg.norm(tcp_position(srv.url) - p0) < 2e-3
         ws.send(xr_frame(2))  # B again: the policy resumes from here
         ws.send(xr_frame(3, buttons={"secondary": True}))
-        assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=10)
+        assert wait_for(lambda: arm_state(srv.url)["driver"] == "policy", timeout_s=10)
 
 
 def test_a_missing_or_foreign_policy_is_one_clear_error(tmp_path: Path, trained) -> None:
@@ -191,6 +185,25 @@ def test_a_missing_or_foreign_policy_is_one_clear_error(tmp_path: Path, trained)
                              policy=trained.checkpoint)
     with pytest.raises(ConfigError, match="drives arm"):
         ServerThread(settings, rig=build_rig(settings)).start()
+
+
+def pressing_down(checkpoint: Path, rig, depth_m: float = 0.04):
+    """``checkpoint``'s model with a fast policy that asks for the same action whatever the
+    plan: ``depth_m`` straight down (world -z) from the TCP the chunk starts at, unrotated, so
+    that every plan moves the arm down until it presses on what is below."""
+    import torch
+
+    from tactar.policy import load_checkpoint
+    from tactar.schema import pose9_from_parts
+
+    model, meta = load_checkpoint(checkpoint)
+    R_world_tcp = rig.robot.get_state("main").T_world_tcp.rotation
+    step = pose9_from_parts(R_world_tcp.T @ np.array([0.0, 0.0, -depth_m]), np.eye(3))
+    action = meta.action_norm(np.concatenate([step, [0.0]]))  # pose9 + gripper width
+    with torch.no_grad():
+        model.tokenizer.head.weight.zero_()
+        model.tokenizer.head.bias.copy_(torch.as_tensor(action))
+    return model, meta
 
 
 @pytest.mark.parametrize("fault", ["nan", "force", "planner"])
@@ -208,16 +221,20 @@ def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
             model.tokenizer.head.bias.fill_(float("nan"))
         run = tmp_path / "broken"
         save_checkpoint(run / "policy.pt", model, meta)
-    elif fault == "force":  # the policy presses the sponge into the vase: stop far below
-        limit = 2.0
     settings = make_settings(tmp_path, sim=True, sim_cameras=False, task="wipe", policy=run,
                              policy_max_force_n=limit)
-    with ServerThread(settings, rig=build_rig(settings)) as srv, \
+    rig = build_rig(settings)
+    if fault == "force":  # a real checkpoint that presses the arm down onto the table
+        run = tmp_path / "presser"
+        save_checkpoint(run / "policy.pt", *pressing_down(trained.checkpoint, rig))
+        settings = settings.model_copy(update={"policy": run, "policy_max_force_n": 2.0})
+    start_z = rig.robot.get_state("main").T_world_tcp.position[2]
+    with ServerThread(settings, rig=rig) as srv, \
             WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
         ws.send(hello())
         ws.next_json("welcome")
         if fault == "planner":  # the slow policy's process dies while the policy drives
-            assert wait_for(lambda: arm_state(srv)["driver"] == "policy", timeout_s=30)
+            assert wait_for(lambda: arm_state(srv.url)["driver"] == "policy", timeout_s=30)
             pid = srv.core.policy.planner.pid
             assert pid is not None
             os.kill(pid, signal.SIGKILL)
@@ -225,21 +242,23 @@ def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
         why = event["detail"]["stopped"]
         expected = {"nan": "non-finite", "force": "contact force", "planner": "planner process"}
         assert expected[fault] in why, why
-        assert wait_for(lambda: arm_state(srv)["driver"] == "hold")
-        p0 = tcp(srv)
+        if fault == "force":  # stopped on what it pressed down on, not on the way
+            assert tcp_position(srv.url)[2] < start_z - 0.02
+        assert wait_for(lambda: arm_state(srv.url)["driver"] == "hold")
+        p0 = tcp_position(srv.url)
         seq = 0
         ws.send(xr_frame(seq))
         ws.send(xr_frame(seq + 1, grip=True))
         seq += 2
-        assert wait_for(lambda: arm_state(srv)["driver"] == "teleop")
+        assert wait_for(lambda: arm_state(srv.url)["driver"] == "teleop")
         for k in range(60):  # the operator moves the arm up and away: robot +z
             up = 1.0 + 0.03 * min(1.0, k / 30)
             ws.send(xr_frame(seq, grip=True).replace("1.0, -0.3]", f"{up}, -0.3]"))
             seq += 1
             time.sleep(1 / 60)
-        assert tcp(srv)[2] - p0[2] > 0.02
+        assert tcp_position(srv.url)[2] - p0[2] > 0.02
         ws.send(xr_frame(seq))  # released: the stopped policy does not take it back
-        assert wait_for(lambda: arm_state(srv)["driver"] == "hold")
+        assert wait_for(lambda: arm_state(srv.url)["driver"] == "hold")
 
 
 def test_bench_live_policy_measures_the_fast_loop(trained) -> None:

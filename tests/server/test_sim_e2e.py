@@ -11,11 +11,13 @@ import pytest
 
 from tactar.server import ServerThread, build_rig
 from tests.server.server_doubles import (
-    HTTP,
     TOKEN,
     WsClient,
+    arm_state,
     hello,
     make_settings,
+    server_state,
+    tcp_position,
     wait_for,
     xr_frame,
 )
@@ -30,21 +32,13 @@ def sim_server(tmp_path: Path):
         yield srv
 
 
-def tcp(srv: ServerThread) -> np.ndarray:
-    return np.array(HTTP.get(f"{srv.url}/api/state").json()["arms"]["main"]["tcp"]["position"])
-
-
-def state_of(srv: ServerThread) -> dict:
-    return HTTP.get(f"{srv.url}/api/state").json()["arms"]["main"]
-
-
 def stroke(ws: WsClient, srv: ServerThread, seq: int) -> tuple[np.ndarray, str, int]:
     """Release, press the grip, move the hand 3 cm forward, release; returns (TCP motion,
     fault). The state is read while released: a read between frames is silence."""
     ws.send(xr_frame(seq))
     seq += 1
     time.sleep(0.05)
-    start = tcp(srv)
+    start = tcp_position(srv.url)
     ws.send(xr_frame(seq, grip=True))
     seq += 1
     for k in range(1, 61):
@@ -56,11 +50,11 @@ def stroke(ws: WsClient, srv: ServerThread, seq: int) -> tuple[np.ndarray, str, 
     seq += 1
     ws.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])
     time.sleep(0.1)  # the arm settles where it was let go
-    return tcp(srv) - start, state_of(srv)["fault"], seq
+    return tcp_position(srv.url) - start, arm_state(srv.url)["fault"], seq
 
 
 def test_clutch_moves_the_simulated_tcp_and_arrows_stream(sim_server: ServerThread) -> None:
-    start = tcp(sim_server)
+    start = tcp_position(sim_server.url)
     with WsClient(f"{sim_server.ws_url}?token={TOKEN}") as ws:
         ws.send(hello())
         welcome = ws.next_json("welcome")
@@ -70,7 +64,7 @@ def test_clutch_moves_the_simulated_tcp_and_arrows_stream(sim_server: ServerThre
         ws.send(xr_frame(1, grip=True))
         # engaging does not move the arm
         time.sleep(0.1)
-        np.testing.assert_allclose(tcp(sim_server), start, atol=1e-3)
+        np.testing.assert_allclose(tcp_position(sim_server.url), start, atol=1e-3)
         # hand 3 cm forward: the TCP follows towards robot +x. A machine so loaded that the
         # uplink stalls for 200 ms trips the deadman (correctly): then let it settle and try
         # the stroke again.
@@ -86,9 +80,9 @@ def test_clutch_moves_the_simulated_tcp_and_arrows_stream(sim_server: ServerThre
         # release: the arm holds where it is
         ws.send(xr_frame(seq))
         ws.next_json("state", where=lambda m: not m["arms"]["main"]["engaged"])
-        p1 = tcp(sim_server)
+        p1 = tcp_position(sim_server.url)
         time.sleep(0.3)
-        np.testing.assert_allclose(tcp(sim_server), p1, atol=2e-3)
+        np.testing.assert_allclose(tcp_position(sim_server.url), p1, atol=2e-3)
 
 
 def test_client_vanishing_mid_clutch_holds_the_simulated_arm(sim_server: ServerThread) -> None:
@@ -100,12 +94,12 @@ def test_client_vanishing_mid_clutch_holds_the_simulated_arm(sim_server: ServerT
         ws.send(xr_frame(seq, grip=True, dx=0.0005 * seq))
         time.sleep(1 / 120)
     ws.ws.socket.close()
-    wait_for(lambda: HTTP.get(f"{sim_server.url}/api/state").json()["controller_id"] is None)
-    state = HTTP.get(f"{sim_server.url}/api/state").json()["arms"]["main"]
+    wait_for(lambda: server_state(sim_server.url)["controller_id"] is None)
+    state = arm_state(sim_server.url)
     assert state["engaged"] is False and state["holding"] is True
-    p1 = tcp(sim_server)
+    p1 = tcp_position(sim_server.url)
     time.sleep(0.3)
-    np.testing.assert_allclose(tcp(sim_server), p1, atol=2e-3)
+    np.testing.assert_allclose(tcp_position(sim_server.url), p1, atol=2e-3)
 
 
 def test_buttons_record_an_episode_of_the_simulated_session(sim_server: ServerThread,
@@ -172,7 +166,7 @@ def test_finger_pad_arrows_ride_on_their_fingers(tmp_path: Path) -> None:
             ws.send(xr_frame(seq, grip=True, trigger=1.0))
             seq += 1
             time.sleep(1 / 60)
-        assert state_of(srv)["gripper_width_m"] < 0.01
+        assert arm_state(srv.url)["gripper_width_m"] < 0.01
         closed = offsets(ws)
     # within the arrows' 1 mm lift off the gel, open (80 mm) and closed alike
     for name in pads:
