@@ -62,7 +62,7 @@ class LearningLoad:
             (demonstration k gets ``demo_variations[k % len]``): with "after-contact" among
             them the data shows the expert following the object when it moves in contact.
         push_m: DART-style pushes of the expert's targets (``tactar record --push``).
-        push_in_contact: "any" or "across" (``tactar record --push-in-contact``).
+        push_in_contact: "any", "across" or "along" (``tactar record --push-in-contact``).
         seeds: evaluation episodes per variant and variation (seeds 1000 ...).
         variants: keys of :data:`VARIANTS`.
         variations: the test-time perturbations.
@@ -202,8 +202,8 @@ def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, 
            ] if load.demo_variations != ("none",) else []
     if load.push_m:
         how.append(f"pushed by up to {load.push_m * 1000:g} mm"
-                   + (", only across the tool in contact" if load.push_in_contact == "across"
-                      else ""))
+                   + {"across": ", only across the tool in contact",
+                      "along": ", only along the tool in contact"}.get(load.push_in_contact, ""))
     lines = [f"Mean +- std of the task score over {load.seeds} unseen seeds (1000 and up); "
              f"{load.demos} scripted demonstrations per task"
              + (f" ({'; '.join(how)})" if how else "") + ", "

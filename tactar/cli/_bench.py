@@ -85,6 +85,25 @@ def register(app: typer.Typer) -> None:
 
         print_result(run(Path(policy), task=task, seconds=seconds), as_json=as_json)
 
+    @bench.command("feedback")
+    def feedback(
+        policy: Annotated[str, typer.Option("--policy", help="a trained RDP (RUN folder)")],
+        data: Annotated[str, typer.Option(
+            "--data", help="a zarr export with the policy's keys (its demonstrations)")],
+        contact: Annotated[float, typer.Option(
+            help="force that counts as contact (N)")] = 3.0,
+        plot: Annotated[str | None, typer.Option(help="also plot the response (PNG)")] = None,
+        as_json: JsonOpt = False,
+    ) -> None:
+        """Which way the fast policy moves the arm when its contact is lost (offline)."""
+        from pathlib import Path
+
+        from tactar.bench import print_result
+        from tactar.bench.feedback import run
+
+        print_result(run(Path(policy), Path(data), contact_n=contact,
+                         plot=Path(plot) if plot else None), as_json=as_json)
+
     @bench.command("learning")
     def learning(
         tasks: Annotated[str, typer.Option(help="comma-separated sim tasks")] = "peel,wipe",
@@ -97,7 +116,8 @@ def register(app: typer.Typer) -> None:
         push: Annotated[float, typer.Option(
             help="DART-style pushes of the expert's targets, up to this many m")] = 0.008,
         push_in_contact: Annotated[str, typer.Option(
-            help="any, or across: no push along the pressing tool's axis")] = "any",
+            help="any; across: no push along the pressing tool's axis; along: in contact, "
+                 "pushes only along it")] = "any",
         seeds: Annotated[int, typer.Option(help="evaluation seeds per table cell")] = 10,
         variants: Annotated[str, typer.Option(
             help="rdp,dp,rdp-symmetric,rdp-force,rdp-absolute")] = "rdp,dp,rdp-symmetric,"

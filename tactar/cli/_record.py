@@ -91,8 +91,9 @@ def register(app: typer.Typer) -> None:
             help="push the expert's targets by up to this many m now and then; the recorded "
                  "commands are the expert's corrections (DART-style demonstrations)")] = 0.0,
         push_in_contact: Annotated[str, typer.Option(
-            help="any, or across: while the tool presses on something, no push along its "
-                 "axis (into or off the surface)")] = "any",
+            help="any; across: while the tool presses on something, no push along its "
+                 "axis (into or off the surface); along: in contact, pushes only along it"),
+        ] = "any",
         as_json: JsonOpt = False,
     ) -> None:
         """Record scripted demonstrations in the simulator (headless).

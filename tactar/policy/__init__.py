@@ -21,6 +21,7 @@ from tactar.policy._policy import (
     load_checkpoint,
     save_checkpoint,
 )
+from tactar.policy._reactivity import FeedbackResponse, feedback_response
 from tactar.policy._runner import PolicyRunner, RunnerConfig, SensorReadings
 from tactar.policy._sim_eval import EvalConfig, EvalResult, evaluate_in_sim
 from tactar.policy._train import TrainConfig, TrainResult, train_rdp
@@ -30,6 +31,7 @@ __all__ = [
     "EvalConfig",
     "EvalResult",
     "FeatureSpec",
+    "FeedbackResponse",
     "ModelConfig",
     "Normalizer",
     "Observation",
@@ -48,6 +50,7 @@ __all__ = [
     "WindowSpec",
     "build_model",
     "evaluate_in_sim",
+    "feedback_response",
     "load_checkpoint",
     "save_checkpoint",
     "to_absolute",

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from tactar.sim import SimRobot
 
 log = logging.getLogger("tactar.record")
-PUSH_IN_CONTACT = ("any", "across")
+PUSH_IN_CONTACT = ("any", "across", "along")
 
 
 @dataclass(frozen=True)
@@ -47,10 +47,13 @@ class SimRecordConfig:
             demonstrations (see :class:`PushedTargets`); the recorded commands are the
             expert's own, so the data shows how it brings the arm back.
         push_every_s: mean time between pushes.
-        push_in_contact: "any" (pushes in every direction all the time) or "across" (while
+        push_in_contact: "any" (pushes in every direction all the time), "across" (while
             the arm's TCP force is above 1 N, no push along the tool's axis: a push into or
             off the surface fights the expert's force regulation, whose answer then shows
-            in the data as a policy's reason to lift off).
+            in the data as a policy's reason to lift off) or "along" (in contact, every push
+            is turned onto the tool's axis: the force changes that the arm's own motion did
+            not cause, and the expert's answer to them, are what a fast policy fed the force
+            can learn to react from).
     """
 
     task: str = "wipe"
@@ -129,7 +132,7 @@ def record_sim_episodes(
                 if config.push_m > 0:
                     driven = PushedTargets(robot, max_m=config.push_m, every_s=config.push_every_s,
                                            rng=np.random.default_rng([seed, 1]),
-                                           across_in_contact=config.push_in_contact == "across")
+                                           in_contact=config.push_in_contact)
                 recording = RecordingRobot(driven, rec, source="expert")
                 expert = task.expert(cast("SimRobot", recording)) if config.scripted else None
                 drive = _ExpertDriver(expert, max(1, round(1.0 / (EXPERT_HZ * robot.control_dt_s))))
@@ -157,18 +160,22 @@ class PushedTargets:
     in a random direction (ramped in over 0.15 s, held 0.25 s, ramped out over 0.3 s) on its
     way to the robot; the recorder above this wrapper writes the expert's own target, so the
     demonstrations show the arm off its path and the expert's command bringing it back (or,
-    in contact, the force it reacts to). With ``across_in_contact`` a push has no part along
-    the tool's axis while the TCP force is above ``CONTACT_N``. Everything else is passed
-    through.
+    in contact, the force it reacts to). While the TCP force is above ``CONTACT_N``,
+    ``in_contact="across"`` takes the part along the tool's axis out of a push, and
+    ``"along"`` turns the whole push onto that axis (into or off the surface, by the sign of
+    its axial part). Everything else is passed through.
     """
 
     RAMP_IN_S, HOLD_S, RAMP_OUT_S = 0.15, 0.25, 0.3
     CONTACT_N = 1.0
 
     def __init__(self, robot: Any, *, max_m: float, every_s: float,
-                 rng: np.random.Generator, across_in_contact: bool = False) -> None:
+                 rng: np.random.Generator, in_contact: str = "any") -> None:
+        if in_contact not in PUSH_IN_CONTACT:
+            raise ConfigError(f"in_contact must be one of {', '.join(PUSH_IN_CONTACT)}, "
+                              f"got {in_contact!r}")
         self.robot, self.max_m, self.every_s, self.rng = robot, max_m, every_s, rng
-        self.across_in_contact = across_in_contact
+        self.in_contact = in_contact
         self._push: dict[str, tuple[float, np.ndarray]] = {}  # arm -> (start s, vector)
         self._next: dict[str, float] = {}
 
@@ -201,11 +208,15 @@ class PushedTargets:
 
     def set_tcp_target(self, arm: str, T_world_target: Transform) -> Transform | None:
         push = self.offset(arm, float(self.robot.time_s))
-        if self.across_in_contact and push.any():
+        if self.in_contact != "any" and push.any():
             state = self.robot.get_state(arm)
             if float(np.linalg.norm(state.wrench_tcp[:3])) > self.CONTACT_N:
                 axis = state.T_world_tcp.rotation[:, 2]  # the tool's axis, world frame
-                push = push - float(push @ axis) * axis
+                axial = float(push @ axis)
+                if self.in_contact == "across":
+                    push = push - axial * axis
+                else:
+                    push = (1.0 if axial >= 0 else -1.0) * float(np.linalg.norm(push)) * axis
         pushed = Transform(position=np.asarray(T_world_target.position) + push,
                            quat_wxyz=T_world_target.quat_wxyz)
         return self.robot.set_tcp_target(arm, pushed)

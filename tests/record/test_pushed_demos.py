@@ -133,10 +133,10 @@ def test_pushed_wipe_demonstrations_have_no_timed_pause_before_the_contact(
         assert t[touching[0]] < 4.0  # lift, move over, 2.5 cm at 2 cm/s
 
 
-@pytest.mark.parametrize("across", [False, True])
-def test_across_in_contact_pushes_never_along_the_pressing_tool(across: bool) -> None:
-    """``--push-in-contact across``: while the eraser presses on the vase, the pushes that
-    reach the robot have no component along the tool's axis (into or off the surface)."""
+@pytest.mark.parametrize("mode", ["any", "across", "along"])
+def test_pushes_in_contact_go_across_or_along_the_pressing_tool(mode: str) -> None:
+    """``--push-in-contact``: while the eraser presses on the vase, the pushes that reach the
+    robot have no component along the tool's axis (across), none across it (along), or both."""
     from tactar.sim import open_episode
     from tactar.sim.tasks._base import EXPERT_HZ
 
@@ -162,7 +162,7 @@ def test_across_in_contact_pushes_never_along_the_pressing_tool(across: bool) ->
 
     with open_episode("wipe", seed=4, tactile=False, tactile_images=False, cameras=False) as ep:
         pushed = PushedTargets(ep.robot, max_m=0.01, every_s=0.4, rng=np.random.default_rng(2),
-                               across_in_contact=across)
+                               in_contact=mode)
         expert = ep.task.expert(Sent(pushed))
         every = max(1, round(1.0 / (EXPERT_HZ * ep.robot.control_dt_s)))
         for tick in range(round(6.5 / ep.robot.control_dt_s)):
@@ -170,8 +170,17 @@ def test_across_in_contact_pushes_never_along_the_pressing_tool(across: bool) ->
                 next(expert, None)
             ep.robot.step()
     assert len(along) > 50, "the eraser hardly touched the vase"
-    assert max(sideways) > 0.002  # pushed while in contact
-    if across:
+    if mode != "along":
+        assert max(sideways) > 0.002  # pushed across while in contact
+    if mode != "across":
+        assert max(along) > 0.002  # pushed into or off the surface while in contact
+    if mode == "across":
         assert max(along) < 1e-9
-    else:
-        assert max(along) > 0.002
+    if mode == "along":  # the axis turns with the tool within a tick: a trace of it
+        assert max(sideways) < 1e-3
+
+
+def test_an_unknown_push_in_contact_mode_is_refused() -> None:
+    with pytest.raises(ConfigError, match="in_contact must be one of"):
+        PushedTargets(object(), max_m=0.01, every_s=0.4, rng=np.random.default_rng(0),
+                      in_contact="sideways")
