@@ -15,6 +15,7 @@ from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us
 
 TARGET_LOST_CONTACT_MM = 0.0
+DEAD_BAND_MM = 1.0  # less than this is no answer: the pad's give is ~1 mm per 0.5 N
 
 
 def run(checkpoint: Path, dataset: Path, *, contact_n: float = 3.0,
@@ -33,16 +34,24 @@ def run(checkpoint: Path, dataset: Path, *, contact_n: float = 3.0,
         cells = ", ".join(f"step {k}: {r.along_mm[i, j]:+.1f} [{r.p10_mm[i, j]:+.1f}, "
                           f"{r.p90_mm[i, j]:+.1f}]" for j, k in enumerate(r.steps))
         notes.append(f"  x{s:g}: {cells}")
-    notes.append("retracts when contact is lost: the decoder reads the feedback as an effect of "
-                 "its actions (positive feedback)" if r.lost_contact_mm > 0 else
-                 "presses on when contact is lost: it reacts as a force controller would")
+    notes.append(_verdict(r.lost_contact_mm))
     if plot is not None:
-        notes.append(f"plot: {_plot(r, plot)}")
+        notes.append(f"plot: {_plot(r, plot, Path(checkpoint).name)}")
     return BenchResult(title=f"fast policy's answer to its feedback: {checkpoint} on {dataset}",
                        figures=figures, notes=notes, data=r.to_dict(), reference_us=reference_us)
 
 
-def _plot(r: object, path: Path) -> Path:
+def _verdict(lost_mm: float) -> str:
+    if lost_mm > DEAD_BAND_MM:
+        return ("retracts when contact is lost: the decoder reads the feedback as an effect of "
+                "its actions (positive feedback)")
+    if lost_mm < -DEAD_BAND_MM:
+        return "presses on when contact is lost: it reacts as a force controller would"
+    return (f"moves less than {DEAD_BAND_MM:g} mm when contact is lost: the decoder all but "
+            "ignores it (the slow policy's next plan has to find the surface)")
+
+
+def _plot(r: object, path: Path, name: str) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -58,7 +67,7 @@ def _plot(r: object, path: Path) -> Path:
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xlabel("action step of the chunk")
     ax.set_ylabel("target motion along the contact force (mm)\n> 0: off the surface")
-    ax.set_title(f"{r.windows} in-contact windows", fontsize=9)
+    ax.set_title(f"{name}: {r.windows} in-contact windows", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = Path(path)

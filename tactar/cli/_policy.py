@@ -59,6 +59,10 @@ def register(app: typer.Typer) -> None:
         batch_size: Annotated[int, typer.Option(help="windows per batch")] = 64,
         horizon: Annotated[int, typer.Option(help="action chunk, steps")] = 32,
         latent_dim: Annotated[int, typer.Option(help="latent action dimension")] = 8,
+        downsample: Annotated[int, typer.Option(
+            help="action steps per latent step (a power of two): with --latent-dim, how much "
+                 "of the chunk the latent can carry; the rest the decoder takes from the "
+                 "feedback (tactar bench feedback)")] = 4,
         unet_dims: Annotated[str, typer.Option(
             help="slow policy U-Net widths, e.g. 512,1024,2048 on a GPU")] = "64,128",
         val_episodes: Annotated[int, typer.Option(help="episodes held out")] = 1,
@@ -86,8 +90,8 @@ def register(app: typer.Typer) -> None:
             dataset=dataset, out_dir=out or _default_run_dir(), feedback=feedback,
             cameras=cameras, objects=objects,
             window=WindowSpec(horizon=horizon, relative=trajectory == "relative", anchor=anchor),
-            model=ModelConfig(latent_dim=latent_dim, down_dims=_dims(unet_dims), policy=policy,
-                              tokenizer=tokenizer),
+            model=ModelConfig(latent_dim=latent_dim, downsample=downsample,
+                              down_dims=_dims(unet_dims), policy=policy, tokenizer=tokenizer),
             tokenizer_epochs=tokenizer_epochs,
             diffusion_epochs=diffusion_epochs, batch_size=batch_size, val_episodes=val_episodes,
             seed=seed, device=device, resume_every_s=resume_every_s, init=init,

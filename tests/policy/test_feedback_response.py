@@ -32,7 +32,8 @@ def test_the_bench_measures_the_decoders_answer_to_a_lost_contact(
     # a decoder that reads the force answers a lost contact by moving the target, mm not um
     assert np.abs(lost).max() > 0.5, along
     assert result["figures"][0]["value"] == pytest.approx(lost[-1], abs=1e-3)
-    assert ("retracts" if lost[-1] > 0 else "presses on") in proc.stdout
+    verdict = "retracts" if lost[-1] > 1 else "presses on" if lost[-1] < -1 else "ignores"
+    assert verdict in proc.stdout
     assert plot.stat().st_size > 10_000
 
 

@@ -29,6 +29,9 @@ def test_perturbations_move_the_object_and_the_expert_recovers(task: str, variat
     assert r.perturbed_at_s is not None
     if variation == "after-contact":
         assert r.perturbed_at_s > r.first_contact_s
+        # the wipe expert follows the moved vase through the force, not by its pose jumping
+        # 15-25 mm with it (which plunged the eraser at 35 N on this seed): inside the band
+        assert r.max_tool_contact_force_n < 20.0
     else:
         assert r.first_contact_s is None or r.perturbed_at_s < r.first_contact_s
     assert r.score >= 0.5

@@ -122,9 +122,10 @@ class WipeTask(SimTask):
         robot.model.site_rgba[self._site0 : self._site0 + N_MARKS, 3] = 1.0
 
     # ------------------------------------------------------------ geometry
-    def surface_pose(self, phi: float, standoff_m: float) -> Any:
-        """TCP pose with the eraser face ``standoff_m`` off the surface at arc angle ``phi``."""
-        T_v = self.holder.T_world_object
+    def surface_pose(self, phi: float, standoff_m: float, T_v: Transform | None = None) -> Any:
+        """TCP pose with the eraser face ``standoff_m`` off the surface at arc angle ``phi``
+        of the vase at ``T_v`` (default: where it is now)."""
+        T_v = self.holder.T_world_object if T_v is None else T_v
         n_v = np.array([0.0, -math.sin(phi), math.cos(phi)])
         p_v = (VASE_RADIUS_M + TOOL_LENGTH_M + standoff_m) * n_v
         R = T_v.rotation @ rot_x(phi) @ R_DOWN
@@ -220,6 +221,10 @@ class WipeTask(SimTask):
         omega = 0.05 / VASE_RADIUS_M  # 5 cm/s along the surface
         force_f = 0.0
         in_contact = False
+        # from the first touch on, the arc is the vase's where it was touched: a vase that
+        # moves after it is followed through the force alone (lost contact: press on at 2 cm/s),
+        # as a fast policy fed the force can, not through its tracked pose jumping with it
+        touched: Transform | None = None
         while passes < PASSES:
             force = -robot.get_state("main").wrench_tcp[2]  # pressing the eraser face
             force_f += 0.5 * (force - force_f)
@@ -236,6 +241,8 @@ class WipeTask(SimTask):
                     direction = -direction
                     passes += 1
             standoff = float(np.clip(standoff, -PAD_TRAVEL_M, 0.05))
-            cmd.send("main", self.surface_pose(phi, standoff))
+            if in_contact and touched is None:
+                touched = self.holder.T_world_object
+            cmd.send("main", self.surface_pose(phi, standoff, touched))
             yield
-        yield from cmd.move_to({"main": self.surface_pose(phi, 0.05)}, speed_m_s=0.1)
+        yield from cmd.move_to({"main": self.surface_pose(phi, 0.05, touched)}, speed_m_s=0.1)
