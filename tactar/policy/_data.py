@@ -318,6 +318,12 @@ class WindowSpec:
         return replace(self, relative_obs=has_cameras)
 
 
+def chunk_rows(n: int, horizon: int) -> NDArray[np.intp]:
+    """(n, horizon) rows of an ``n``-step episode that each step's action chunk covers (the
+    last row repeated past the end)."""
+    return np.clip(np.arange(n)[:, None] + np.arange(horizon), 0, n - 1)
+
+
 def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> Windows:
     """Un-normalised windows (relative poses applied)."""
     props, acts, fbs, eps = [], [], [], []
@@ -329,7 +335,7 @@ def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> 
         t = np.arange(n)
         obs_idx = np.clip(t[:, None] - spec.obs_stride * np.arange(spec.obs_steps - 1, -1, -1),
                           0, n - 1)
-        act_idx = np.clip(t[:, None] + np.arange(spec.horizon), 0, n - 1)
+        act_idx = chunk_rows(n, spec.horizon)
         ep = {k: v[sl] for k, v in replay.data.items()}
         props.append(episode_proprio(ep, features, obs_idx,
                                      relative=bool(spec.resolved(bool(features.cameras))

@@ -33,6 +33,7 @@ from tactar.policy._diffusion import DiffusionConfig, LatentDiffusion
 from tactar.policy._tokenizer import AsymmetricTokenizer, TokenizerConfig
 from tactar.policy._vision import ImageEncoder
 from tactar.schema import pose9_of, transform_of
+from tactar.tactile.pca import TactilePCA
 
 CHECKPOINT_FORMAT = "tactar-rdp/1"
 
@@ -143,6 +144,15 @@ class PolicyMeta:
     @property
     def feedback_dim(self) -> int:
         return int(self.feedback_norm.scale.shape[0])
+
+    def tactile_pca(self, sensor: str) -> TactilePCA:
+        """The checkpoint's PCA of ``sensor`` (the export's), so that its embedding is computed
+        by the project's one embedding code."""
+        p = self.pcas[sensor]
+        return TactilePCA(sensor=p["profile"], mean=np.asarray(p["mean"], np.float64),
+                          components=np.asarray(p["components"], np.float64),
+                          explained_variance=np.zeros(len(p["components"])),
+                          reconstruction_rmse_px=np.zeros(0))
 
     def to_json(self) -> str:
         return json.dumps({

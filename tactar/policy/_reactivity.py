@@ -21,7 +21,7 @@ import torch
 from numpy.typing import NDArray
 
 from tactar.errors import InputError
-from tactar.policy._data import load_replay, raw_windows
+from tactar.policy._data import ReplayData, chunk_rows, load_replay, raw_windows
 from tactar.policy._policy import PolicyMeta, load_checkpoint
 from tactar.schema import Key, dataset_key, parse_dataset_key
 
@@ -72,9 +72,8 @@ def no_contact_feedback(meta: PolicyMeta) -> NDArray[np.float32]:
     for key in meta.features.feedback:
         parsed = parse_dataset_key(key)
         if parsed is not None and parsed.key is Key.MARKER_OFFSET_EMB:
-            pca = meta.pcas[parsed.name]
-            mean = np.asarray(pca["mean"], np.float64)
-            parts.append(-mean @ np.asarray(pca["components"], np.float64).T)
+            pca = meta.tactile_pca(parsed.name)
+            parts.append(pca.transform(np.zeros((pca.marker_count, 2))))
         elif parsed is not None and parsed.key is Key.ROBOT_TCP_WRENCH:
             parts.append(np.zeros(6))
         else:
@@ -144,7 +143,7 @@ def feedback_response(checkpoint: str | Path, dataset: str | Path, *, contact_n:
         p90_mm=np.percentile(along, 90, axis=2))
 
 
-def _window_force(replay: Any, wrench_key: str, horizon: int) -> NDArray[np.float64]:
+def _window_force(replay: ReplayData, wrench_key: str, horizon: int) -> NDArray[np.float64]:
     """(windows, horizon, 3) TCP force at each window's action steps, windows cut as
     :func:`raw_windows` cuts them (one per step of every episode)."""
     out = []
@@ -152,6 +151,6 @@ def _window_force(replay: Any, wrench_key: str, horizon: int) -> NDArray[np.floa
         n = sl.stop - sl.start
         if n < 1:
             continue
-        idx = np.clip(np.arange(n)[:, None] + np.arange(horizon), 0, n - 1)
-        out.append(np.asarray(replay.data[wrench_key][sl], np.float64)[idx][..., :3])
+        rows = chunk_rows(n, horizon)
+        out.append(np.asarray(replay.data[wrench_key][sl], np.float64)[rows][..., :3])
     return np.concatenate(out)

@@ -21,7 +21,6 @@ from tactar.geometry import Transform
 from tactar.policy._policy import Observation, RDPPolicy
 from tactar.robot import ArmState, GripperCommand, Robot
 from tactar.schema import Key, dataset_key, parse_dataset_key, pose9_of, transform_of
-from tactar.tactile.pca import TactilePCA
 
 
 class SensorReadings(Protocol):
@@ -94,14 +93,8 @@ class PolicyRunner:
                 f"the policy drives arm(s) {', '.join(missing)} that the robot does not have "
                 f"(it has {', '.join(robot.arm_names)})"
             )
-        # the checkpoint's PCA (the export's), applied by the project's one embedding code
-        self._pcas = {
-            sensor: TactilePCA(sensor=p["profile"], mean=np.asarray(p["mean"], np.float64),
-                               components=np.asarray(p["components"], np.float64),
-                               explained_variance=np.zeros(len(p["components"])),
-                               reconstruction_rmse_px=np.zeros(0))
-            for sensor, p in policy.meta.pcas.items() if sensor in policy.features.sensors
-        }
+        self._pcas = {sensor: policy.meta.tactile_pca(sensor) for sensor in policy.meta.pcas
+                      if sensor in policy.features.sensors}
         self.stats = RunnerStats()
         self.stopped: str | None = None
         """Why the runner stopped acting (the arms hold), or None while it acts."""
