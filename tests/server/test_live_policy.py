@@ -242,8 +242,9 @@ def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
         why = event["detail"]["stopped"]
         expected = {"nan": "non-finite", "force": "contact force", "planner": "planner process"}
         assert expected[fault] in why, why
-        if fault == "force":  # stopped on what it pressed down on, not on the way
-            assert tcp_position(srv.url)[2] < start_z - 0.02
+        if fault == "force":  # stopped on the vase below (seed 0: the gel meets it ~2 cm
+            # down; where the hold lands varies by mm with the machine's speed), not at the start
+            assert tcp_position(srv.url)[2] < start_z - 0.01
         assert wait_for(lambda: arm_state(srv.url)["driver"] == "hold")
         p0 = tcp_position(srv.url)
         seq = 0
