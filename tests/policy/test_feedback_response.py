@@ -61,3 +61,32 @@ def test_no_window_in_contact_is_one_clear_error(trained, wipe_zarr: Path) -> No
     assert proc.returncode != 0
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "no window stays above 500 N" in lines[0], proc.stderr
+
+
+@pytest.mark.parametrize("case", ["absolute", "anchored", "no wrench", "steps"])
+def test_what_the_probe_cannot_measure_is_one_clear_error(tmp_path: Path, trained,
+                                                          wipe_zarr: Path, case: str) -> None:
+    """Each refusal names what is wrong before any window is decoded: a probe that went on
+    would report millimetres in a frame they are not in."""
+    import dataclasses
+    import shutil
+
+    from tactar.errors import InputError
+    from tactar.policy import feedback_response, load_checkpoint, save_checkpoint
+
+    checkpoint, dataset, steps = trained.checkpoint, wipe_zarr, None
+    if case in ("absolute", "anchored"):  # the same weights, actions declared another way
+        model, meta = load_checkpoint(trained.checkpoint)
+        change = {"relative": False} if case == "absolute" else {"anchor": "vase"}
+        meta.window = dataclasses.replace(meta.window, **change)
+        checkpoint = save_checkpoint(tmp_path / case / "policy.pt", model, meta)
+    elif case == "no wrench":  # a real export without its force stream
+        dataset = tmp_path / "no-wrench.zarr"
+        shutil.copytree(wipe_zarr, dataset)
+        shutil.rmtree(dataset / "data" / "main_robot_tcp_wrench")
+    else:
+        steps = (4, 16)  # the tiny policy's chunk has 16 actions: 0..15
+    expected = {"absolute": "relative to the TCP", "anchored": "anchored at an object",
+                "no wrench": "no main_robot_tcp_wrench", "steps": "within the chunk's 16"}
+    with pytest.raises(InputError, match=expected[case]):
+        feedback_response(checkpoint, dataset, steps=steps)
