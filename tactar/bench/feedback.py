@@ -10,9 +10,13 @@ a lost contact into a lift-off. The target is therefore 0 mm, as a ceiling.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us
+
+if TYPE_CHECKING:  # the policy package imports torch: only when the probe runs
+    from tactar.policy import FeedbackResponse
 
 TARGET_LOST_CONTACT_MM = 0.0
 DEAD_BAND_MM = 1.0  # less than this is no answer: the pad's give is ~1 mm per 0.5 N
@@ -51,15 +55,12 @@ def _verdict(lost_mm: float) -> str:
             "ignores it (the slow policy's next plan has to find the surface)")
 
 
-def _plot(r: object, path: Path, name: str) -> Path:
+def _plot(r: FeedbackResponse, path: Path, name: str) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from tactar.policy import FeedbackResponse
-
-    assert isinstance(r, FeedbackResponse)
     fig, ax = plt.subplots(figsize=(5, 3.4))
     for i, s in enumerate(r.scales):
         ax.plot(r.steps, r.along_mm[i], marker="o", label=f"feedback x{s:g}")

@@ -10,7 +10,10 @@ variation (none, before-contact, after-contact). The variants are the paper's:
   directly and executed open loop);
 * ``rdp-symmetric``: RDP with a plain VAE tokenizer (no feedback in the decoder);
 * ``rdp-force``: RDP with the TCP wrench as the fast feedback instead of touch;
-* ``rdp-absolute``: RDP with world-frame (absolute) actions.
+* ``rdp-absolute``: RDP with world-frame (absolute) actions;
+* ``rdp-small-latent``: RDP whose latent carries less of the chunk (2 numbers per 8 steps
+  instead of 8 per 4), so the decoder takes the rest from the feedback (``docs/policy.md``,
+  "Does the fast policy react the right way?").
 
 Everything is written under ``out/<task>/`` and reused when it is already there (a stopped
 run goes on where it stopped; a training resumes from its ``resume.pt``), but only for the
@@ -28,7 +31,7 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -36,18 +39,24 @@ from tactar.bench._result import BenchResult
 from tactar.bench._util import Figure, machine_reference_us
 from tactar.errors import ConfigError
 
+if TYPE_CHECKING:  # the policy package imports torch: only when a training runs
+    from tactar.policy import TrainConfig
+
 VARIANTS: dict[str, dict[str, Any]] = {
     "rdp": {},
     "dp": {"policy": "dp"},
     "rdp-symmetric": {"tokenizer": "symmetric"},
     "rdp-force": {"feedback": "force"},
     "rdp-absolute": {"relative": False},
+    "rdp-small-latent": {"latent_dim": 2, "downsample": 8},
 }
 VARIATION_NAMES = ("none", "before-contact", "after-contact")
 SCORE_TARGETS = {"peel": 0.8, "wipe": 0.8, "lift": 0.6}
 """Mean score RDP must reach without perturbation (issue 11)."""
 MARGIN_AFTER_CONTACT = 0.3
 """RDP must beat DP by this much after contact (the paper: 0.79-0.88 vs 0.19 on peel)."""
+NOT_JUDGED = ("dp", "rdp-symmetric", "rdp-absolute")
+"""The baseline and the ablations meant to lose: no target figures of their own."""
 
 
 @dataclass(frozen=True)
@@ -161,25 +170,33 @@ def _dataset(rec: Path, folder: Path) -> Path:
 
 def _train(task: str, variant: str, data: Path, run: Path, load: LearningLoad,
            ) -> dict[str, Any]:
-    from tactar.policy import ModelConfig, TrainConfig, WindowSpec, train_rdp
+    from tactar.policy import train_rdp
 
     _claim(run, _training_key(task, variant, load))
     done = run / "training.json"
     if done.is_file() and (run / "policy.pt").is_file():
         return json.loads(done.read_text())
+    return train_rdp(train_config(task, variant, data, run, load)).to_dict()
+
+
+def train_config(task: str, variant: str, data: Path, run: Path, load: LearningLoad,
+                 ) -> TrainConfig:
+    """The training of ``variant`` (a key of :data:`VARIANTS`): what ``tactar train`` gets
+    from the same options."""
+    from tactar.policy import ModelConfig, TrainConfig, WindowSpec
+
     v = VARIANTS[variant]
     relative = v.get("relative", True)
-    cfg = TrainConfig(
+    model = {k: v[k] for k in ("policy", "tokenizer", "latent_dim", "downsample") if k in v}
+    return TrainConfig(
         dataset=data, out_dir=run, feedback=v.get("feedback", "auto"), cameras=load.cameras,
         window=WindowSpec(horizon=load.horizon, relative=relative,
                           anchor=load.anchors.get(task) if relative else None),
-        model=ModelConfig(down_dims=load.unet_dims, policy=v.get("policy", "rdp"),
-                          tokenizer=v.get("tokenizer", "asymmetric")),
+        model=ModelConfig(down_dims=load.unet_dims, **model),
         tokenizer_epochs=load.tokenizer_epochs, diffusion_epochs=load.diffusion_epochs,
         batch_size=load.batch_size, seed=load.train_seed, device=load.device,
         progress=load.progress,
     )
-    return train_rdp(cfg).to_dict()
 
 
 def _evaluate(task: str, run: Path, variation: str, load: LearningLoad) -> _Cell:
@@ -285,14 +302,16 @@ def run(load: LearningLoad | None = None) -> BenchResult:
     _plot(table, load, out / "results.png")
     figures: list[Figure] = []
     for task, rows in table.items():
-        if "rdp" in rows and "none" in load.variations:
-            target = SCORE_TARGETS.get(task, 0.8)
-            figures.append(Figure(f"{task}: RDP mean score, no perturbation",
-                                  rows["rdp"]["none"].mean, target, "", higher=True))
-        if {"rdp", "dp"} <= set(rows) and "after-contact" in load.variations:
-            gap = rows["rdp"]["after-contact"].mean - rows["dp"]["after-contact"].mean
-            figures.append(Figure(f"{task}: RDP - DP after contact", gap,
-                                  MARGIN_AFTER_CONTACT, "", higher=True))
+        for variant in (v for v in rows if v not in NOT_JUDGED):  # each RDP against the targets
+            name = "RDP" if variant == "rdp" else variant
+            if "none" in load.variations:
+                figures.append(Figure(f"{task}: {name} mean score, no perturbation",
+                                      rows[variant]["none"].mean, SCORE_TARGETS.get(task, 0.8),
+                                      "", higher=True))
+            if "dp" in rows and "after-contact" in load.variations:
+                gap = rows[variant]["after-contact"].mean - rows["dp"]["after-contact"].mean
+                figures.append(Figure(f"{task}: {name} - DP after contact", gap,
+                                      MARGIN_AFTER_CONTACT, "", higher=True))
     notes = [f"tables: {out / 'results.md'}, {out / 'results.json'}, plot {out / 'results.png'}",
              *_markdown(table, trained, load).splitlines()]
     return BenchResult(

@@ -87,3 +87,34 @@ def test_learning_benchmark_refuses_an_unknown_variation(tmp_path: Path) -> None
                        capture_output=True, text=True, timeout=60)
     assert p.returncode != 0 and "sideways" in p.stderr, p.stderr
     assert not (tmp_path / "r").exists()  # stopped before recording anything
+
+
+def test_each_variant_changes_only_its_own_setting_of_the_training(tmp_path: Path) -> None:
+    """The bench's variants are the `tactar train` options they name, and nothing else."""
+    from dataclasses import replace
+
+    from tactar.bench.learning import VARIANTS, LearningLoad, train_config
+    from tactar.policy import TrainConfig
+
+    load = LearningLoad(unet_dims=(16, 32), train_seed=3)
+
+    def cfg(variant: str) -> TrainConfig:
+        return train_config("wipe", variant, tmp_path / "data.zarr", tmp_path / variant, load)
+
+    base = cfg("rdp")
+    assert base.model.down_dims == (16, 32) and base.seed == 3 and base.feedback == "auto"
+    expected = {
+        "rdp": base.model,
+        "dp": replace(base.model, policy="dp"),
+        "rdp-symmetric": replace(base.model, tokenizer="symmetric"),
+        "rdp-force": base.model,
+        "rdp-absolute": base.model,
+        "rdp-small-latent": replace(base.model, latent_dim=2, downsample=8),
+    }
+    assert set(expected) == set(VARIANTS)
+    for variant, model in expected.items():
+        c = cfg(variant)
+        assert c.model == model, variant
+        assert c.feedback == ("force" if variant == "rdp-force" else "auto"), variant
+        assert c.window.relative == (variant != "rdp-absolute"), variant
+        assert c.out_dir == tmp_path / variant
