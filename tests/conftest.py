@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import gc
 import os
+import signal
+import subprocess
 import sys
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -65,6 +68,19 @@ def _earlier_tests_heap_frozen() -> Iterator[None]:
 
 def tactar_command() -> list[str]:
     return [sys.executable, "-m", "tactar"]
+
+
+def kill_when(proc: subprocess.Popen[bytes], ready: Callable[[], bool],
+              timeout_s: float = 120.0) -> None:
+    """SIGKILL ``proc`` as soon as ``ready()`` holds (or it ends, or ``timeout_s`` passes):
+    an interruption at a chosen point of a run, the way a crash or a power cut makes one."""
+    deadline = time.monotonic() + timeout_s
+    try:
+        while time.monotonic() < deadline and proc.poll() is None and not ready():
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
 
 
 # --------------------------------------------------- a real (tiny) trained policy, built once

@@ -81,6 +81,9 @@ class LearningLoad:
             (``tactar train --anchor``) instead of the TCP, e.g. ``{"wipe": "vase"}``.
         train_seed: seeds every training (another seed gives another training of the same
             protocol: the spread between trainings).
+        tokenizer_candidates: tokenizers stage 1 trains for each RDP variant whose decoder
+            the feedback probe can read, keeping one that presses on when contact is lost
+            (``tactar train --tokenizer-candidates``); the other variants train one.
         device: torch device.
     """
 
@@ -101,6 +104,7 @@ class LearningLoad:
     cameras: bool = False
     anchors: dict[str, str] = field(default_factory=dict)
     train_seed: int = 0
+    tokenizer_candidates: int = 1
     device: str = "cpu"
     progress: bool = True
 
@@ -141,7 +145,17 @@ def _training_key(task: str, variant: str, load: LearningLoad) -> dict[str, Any]
     return {"variant": variant, "tokenizer_epochs": load.tokenizer_epochs,
             "diffusion_epochs": load.diffusion_epochs, "batch_size": load.batch_size,
             "unet_dims": load.unet_dims, "horizon": load.horizon,
-            "anchor": load.anchors.get(task), "train_seed": load.train_seed}
+            "anchor": load.anchors.get(task), "train_seed": load.train_seed,
+            **({"tokenizer_candidates": candidates}
+               if (candidates := _candidates(task, variant, load)) > 1 else {})}
+
+
+def _candidates(task: str, variant: str, load: LearningLoad) -> int:
+    """Tokenizer candidates for ``variant``: one where the probe cannot read its decoder."""
+    v = VARIANTS[variant]
+    probeable = (v.get("policy", "rdp") == "rdp" and v.get("tokenizer") != "symmetric"
+                 and v.get("relative", True) and task not in load.anchors)
+    return load.tokenizer_candidates if probeable else 1
 
 
 def _demos(task: str, load: LearningLoad, folder: Path) -> Path:
@@ -194,7 +208,8 @@ def train_config(task: str, variant: str, data: Path, run: Path, load: LearningL
                           anchor=load.anchors.get(task) if relative else None),
         model=ModelConfig(down_dims=load.unet_dims, **model),
         tokenizer_epochs=load.tokenizer_epochs, diffusion_epochs=load.diffusion_epochs,
-        batch_size=load.batch_size, seed=load.train_seed, device=load.device,
+        batch_size=load.batch_size, seed=load.train_seed,
+        tokenizer_candidates=_candidates(task, variant, load), device=load.device,
         progress=load.progress,
     )
 

@@ -133,6 +133,10 @@ def register(app: typer.Typer) -> None:
             "object instead of the TCP ('' for none)")] = "",
         train_seed: Annotated[int, typer.Option(
             help="seeds the trainings (another seed: the spread between trainings)")] = 0,
+        tokenizer_candidates: Annotated[int, typer.Option(
+            help="tokenizers trained per RDP variant the feedback probe can read; the one "
+                 "kept presses on when contact is lost (tactar train --tokenizer-candidates)")
+        ] = 1,
         device: Annotated[str, typer.Option(help="torch device")] = "cpu",
         as_json: JsonOpt = False,
     ) -> None:
@@ -159,7 +163,7 @@ def register(app: typer.Typer) -> None:
             tokenizer_epochs=tokenizer_epochs, diffusion_epochs=diffusion_epochs,
             unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras,
             anchors={t.strip(): o.strip() for t, _, o in pairs}, train_seed=train_seed,
-            device=device)
+            tokenizer_candidates=tokenizer_candidates, device=device)
         print_result(run(load), as_json=as_json)
 
     @bench.command("web")

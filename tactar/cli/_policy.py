@@ -66,6 +66,10 @@ def register(app: typer.Typer) -> None:
         unet_dims: Annotated[str, typer.Option(
             help="slow policy U-Net widths, e.g. 512,1024,2048 on a GPU")] = "64,128",
         val_episodes: Annotated[int, typer.Option(help="episodes held out")] = 1,
+        tokenizer_candidates: Annotated[int, typer.Option(
+            help="train this many tokenizers in stage 1 and keep one whose decoder presses on "
+                 "when contact is lost, the most accurate of those (the probe of tactar bench "
+                 "feedback on the dataset's in-contact windows)")] = 1,
         seed: Annotated[int, typer.Option(help="seed")] = 0,
         device: Annotated[str, typer.Option(help="torch device")] = "cpu",
         resume_every_s: Annotated[float, typer.Option(
@@ -94,7 +98,8 @@ def register(app: typer.Typer) -> None:
                               down_dims=_dims(unet_dims), policy=policy, tokenizer=tokenizer),
             tokenizer_epochs=tokenizer_epochs,
             diffusion_epochs=diffusion_epochs, batch_size=batch_size, val_episodes=val_episodes,
-            seed=seed, device=device, resume_every_s=resume_every_s, init=init,
+            tokenizer_candidates=tokenizer_candidates, seed=seed, device=device,
+            resume_every_s=resume_every_s, init=init,
         )
         r = train_rdp(cfg)
         if os.environ.get("RANK", "0") != "0":
@@ -103,6 +108,10 @@ def register(app: typer.Typer) -> None:
         if r.val_position_error_mm is not None:
             val = (f"; held out: tokenizer L1 {r.val_tokenizer_l1:.4f}, "
                    f"TCP position error {r.val_position_error_mm:.2f} mm")
+        for c in r.tokenizer_selection:
+            typer.echo(f"tokenizer candidate {c['candidate']}: lost contact "
+                       f"{c['lost_contact_mm']:+.1f} mm (> 0 retracts), L1 {c['l1']:.4f} "
+                       f"({c['l1_on']}){'  <- chosen' if c.get('chosen') else ''}")
         typer.echo(
             f"{r.checkpoint}: {r.episodes} episodes, {r.windows} windows, "
             f"{r.tokenizer_steps}+{r.diffusion_steps} steps in {r.seconds:.1f} s; "

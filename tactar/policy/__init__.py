@@ -24,7 +24,7 @@ from tactar.policy._policy import (
 from tactar.policy._reactivity import FeedbackResponse, feedback_response
 from tactar.policy._runner import PolicyRunner, RunnerConfig, SensorReadings
 from tactar.policy._sim_eval import EvalConfig, EvalResult, evaluate_in_sim
-from tactar.policy._train import TrainConfig, TrainResult, train_rdp
+from tactar.policy._train import TrainConfig, TrainResult, choose_tokenizer, train_rdp
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -49,6 +49,7 @@ __all__ = [
     "TrainResult",
     "WindowSpec",
     "build_model",
+    "choose_tokenizer",
     "evaluate_in_sim",
     "feedback_response",
     "load_checkpoint",

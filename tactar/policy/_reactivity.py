@@ -21,8 +21,16 @@ import torch
 from numpy.typing import NDArray
 
 from tactar.errors import InputError
-from tactar.policy._data import ReplayData, chunk_rows, load_replay, raw_windows
-from tactar.policy._policy import PolicyMeta, load_checkpoint
+from tactar.policy._data import (
+    ReplayData,
+    Windows,
+    WindowSpec,
+    chunk_rows,
+    load_replay,
+    raw_windows,
+)
+from tactar.policy._policy import ModelConfig, PolicyMeta, load_checkpoint
+from tactar.policy._tokenizer import AsymmetricTokenizer
 from tactar.schema import Key, dataset_key, parse_dataset_key
 
 Array = NDArray[np.float64]
@@ -88,31 +96,69 @@ def feedback_response(checkpoint: str | Path, dataset: str | Path, *, contact_n:
     """Probe ``checkpoint``'s fast policy on the in-contact windows of ``dataset`` (a zarr
     export with the keys it was trained on; its TCP wrench gives the contact force)."""
     model, meta = load_checkpoint(checkpoint)
-    tokenizer = model.tokenizer
-    if tokenizer is None:
+    if model.tokenizer is None:
         raise InputError(f"{checkpoint}: a Diffusion Policy has no fast policy to probe")
-    if not meta.model.uses_feedback:
-        raise InputError(f"{checkpoint}: the tokenizer is symmetric; its decoder reads no "
-                         "feedback")
-    if not meta.window.relative or meta.window.anchor is not None:
-        raise InputError(f"{checkpoint}: the probe reads actions relative to the TCP (this "
-                         "policy's are absolute or anchored at an object)")
-    if 0.0 not in scales:
-        scales = (0.0, *scales)
-    arm = meta.features.arms[0]
+    check_probeable(meta.model, meta.window, str(checkpoint))
     replay = load_replay(dataset)
+    force = window_force(replay, meta.features.arms[0], meta.window.horizon,
+                         str(dataset))
+    windows = raw_windows(replay, meta.features, meta.window)
+    return tokenizer_response(model.tokenizer, meta, windows, force, contact_n=contact_n,
+                              scales=scales, steps=steps, max_windows=max_windows, seed=seed,
+                              source=str(dataset))
+
+
+def check_probeable(model: ModelConfig, window: WindowSpec, what: str) -> None:
+    """Stop unless the probe can read this policy: a decoder that reads feedback, and actions
+    relative to the TCP."""
+    if model.policy != "rdp":
+        raise InputError(f"{what}: a Diffusion Policy has no fast policy to probe")
+    if not model.uses_feedback:
+        raise InputError(f"{what}: the tokenizer is symmetric; its decoder reads no feedback")
+    if not window.relative or window.anchor is not None:
+        raise InputError(f"{what}: the probe reads actions relative to the TCP (this "
+                         "policy's are absolute or anchored at an object)")
+
+
+def window_force(replay: ReplayData, arm: str, horizon: int,
+                 source: str) -> NDArray[np.float64]:
+    """(windows, horizon, 3) TCP force of ``arm`` at each window's action steps, the windows
+    cut as :func:`raw_windows` cuts them (one per step of every episode)."""
     wrench_key = dataset_key(Key.ROBOT_TCP_WRENCH, arm)
     if wrench_key not in replay.data:
-        raise InputError(f"{dataset}: no {wrench_key} (the contact force is taken from it)")
-    windows = raw_windows(replay, meta.features, meta.window)
+        raise InputError(f"{source}: no {wrench_key} (the contact force is taken from it)")
+    out = []
+    for sl in replay.episode_slices():
+        n = sl.stop - sl.start
+        if n < 1:
+            continue
+        rows = chunk_rows(n, horizon)
+        out.append(np.asarray(replay.data[wrench_key][sl], np.float64)[rows][..., :3])
+    return np.concatenate(out)
+
+
+def in_contact_windows(force: NDArray[np.float64], contact_n: float) -> NDArray[np.int64]:
+    """Windows whose force stays above ``contact_n`` through every action step."""
+    return np.flatnonzero((np.linalg.norm(force, axis=2) > contact_n).all(axis=1))
+
+
+def tokenizer_response(tokenizer: AsymmetricTokenizer, meta: PolicyMeta, windows: Windows,
+                       force: NDArray[np.float64], *, contact_n: float = 3.0,
+                       scales: tuple[float, ...] = (0.0, 0.5, 1.5),
+                       steps: tuple[int, ...] | None = None, max_windows: int = 512,
+                       seed: int = 0, source: str = "the dataset") -> FeedbackResponse:
+    """The probe on a tokenizer in hand (``windows``: raw, as :func:`raw_windows` cuts them;
+    ``force``: :func:`window_force`): what :func:`feedback_response` reads from a checkpoint,
+    and what training reads to choose among tokenizer candidates."""
+    if 0.0 not in scales:
+        scales = (0.0, *scales)
     horizon = windows.actions.shape[1]
     steps = steps or (horizon // 4, horizon // 2, 3 * horizon // 4)
     if not all(0 <= k < horizon for k in steps):
         raise InputError(f"steps {steps} must be within the chunk's {horizon} actions")
-    force = _window_force(replay, wrench_key, horizon)
-    in_contact = np.flatnonzero((np.linalg.norm(force, axis=2) > contact_n).all(axis=1))
+    in_contact = in_contact_windows(force, contact_n)
     if len(in_contact) == 0:
-        raise InputError(f"{dataset}: no window stays above {contact_n:g} N through its "
+        raise InputError(f"{source}: no window stays above {contact_n:g} N through its "
                          f"{horizon} steps")
     rng = np.random.default_rng(seed)
     pick = np.sort(rng.choice(in_contact, size=min(max_windows, len(in_contact)),
@@ -122,7 +168,9 @@ def feedback_response(checkpoint: str | Path, dataset: str | Path, *, contact_n:
     unit = f0 / np.linalg.norm(f0, axis=1, keepdims=True)
     recorded = windows.feedback[pick]
     silent = no_contact_feedback(meta)
-    device = next(model.parameters()).device
+    device = next(tokenizer.parameters()).device
+    was_training = tokenizer.training
+    tokenizer.eval()
     with torch.no_grad():
         actions = torch.from_numpy(meta.action_norm(windows.actions[pick])).to(device)
         latent, _ = tokenizer.encode(actions)
@@ -137,20 +185,8 @@ def feedback_response(checkpoint: str | Path, dataset: str | Path, *, contact_n:
             moved = decoded((silent + s * (recorded - silent)).astype(np.float32)) - reference
             for j, k in enumerate(steps):
                 along[i, j] = np.einsum("bi,bi->b", moved[:, k, :3], unit) * 1e3
+    tokenizer.train(was_training)
     return FeedbackResponse(
         windows=len(pick), contact_n=contact_n, scales=tuple(scales), steps=tuple(steps),
         along_mm=along.mean(axis=2), p10_mm=np.percentile(along, 10, axis=2),
         p90_mm=np.percentile(along, 90, axis=2))
-
-
-def _window_force(replay: ReplayData, wrench_key: str, horizon: int) -> NDArray[np.float64]:
-    """(windows, horizon, 3) TCP force at each window's action steps, windows cut as
-    :func:`raw_windows` cuts them (one per step of every episode)."""
-    out = []
-    for sl in replay.episode_slices():
-        n = sl.stop - sl.start
-        if n < 1:
-            continue
-        rows = chunk_rows(n, horizon)
-        out.append(np.asarray(replay.data[wrench_key][sl], np.float64)[rows][..., :3])
-    return np.concatenate(out)

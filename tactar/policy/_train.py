@@ -24,7 +24,9 @@ from torch import Tensor, nn
 
 from tactar.errors import ConfigError, InputError
 from tactar.policy._data import (
+    FeatureSpec,
     Normalizer,
+    ReplayData,
     Windows,
     WindowSpec,
     action_range,
@@ -40,6 +42,12 @@ from tactar.policy._policy import (
     build_model,
     load_checkpoint,
     save_checkpoint,
+)
+from tactar.policy._reactivity import (
+    check_probeable,
+    in_contact_windows,
+    tokenizer_response,
+    window_force,
 )
 from tactar.policy._tokenizer import AsymmetricTokenizer
 from tactar.schema import Key, dataset_key
@@ -61,6 +69,11 @@ class TrainConfig:
         batch_size, *_lr, *_weight_decay: AdamW with a cosine schedule and warm-up.
         ema_decay: exponential average of the slow policy's weights used for inference.
         val_episodes: episodes held out for validation figures (0: none).
+        tokenizer_candidates: stage 1 trains this many tokenizers (other initialisations and
+            batch orders) and keeps one whose decoder presses on when contact is lost, the
+            most accurate of those (:func:`choose_tokenizer`; the probe of
+            :func:`tactar.policy.feedback_response` on the in-contact windows): one training
+            seed in two learns the copycat that retracts (``docs/policy.md``). 1: no choice.
         seed: seeds the split, the initialisation and the batches.
         resume_every_s: how often the run's state is saved to ``RUN/resume.pt`` (an
             interrupted run started again with the same settings and folder goes on from it).
@@ -88,6 +101,7 @@ class TrainConfig:
     diffusion_weight_decay: float = 1e-6
     ema_decay: float = 0.995
     val_episodes: int = 1
+    tokenizer_candidates: int = 1
     seed: int = 0
     device: str = "cpu"
     progress: bool = True
@@ -100,6 +114,18 @@ class TrainConfig:
                 raise ConfigError(f"{name} must be >= 0")
         if self.batch_size < 1:
             raise ConfigError("batch_size must be >= 1")
+        if self.tokenizer_candidates < 1:
+            raise ConfigError("tokenizer_candidates must be >= 1")
+        if self.tokenizer_candidates > 1:
+            if self.init is not None:
+                raise ConfigError("--tokenizer-candidates trains each tokenizer from its own "
+                                  "initialisation; --init fine-tunes the given one: use one "
+                                  "candidate")
+            try:
+                check_probeable(self.model, self.window, "--tokenizer-candidates")
+            except InputError as exc:
+                raise ConfigError(f"{exc}: tokenizer candidates are chosen by that probe") \
+                    from None
         if self.window.horizon % self.model.downsample:
             raise ConfigError(
                 f"horizon {self.window.horizon} is not a multiple of the tokenizer's "
@@ -129,6 +155,8 @@ class TrainResult:
     diffusion_loss: float
     val_tokenizer_l1: float | None = None
     val_position_error_mm: float | None = None
+    tokenizer_selection: list[dict[str, Any]] = field(default_factory=list)
+    """One entry per tokenizer candidate (``TrainConfig.tokenizer_candidates`` > 1)."""
     curves: dict[str, list[float]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -222,6 +250,9 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
                           "drop --anchor or --trajectory absolute")
     windows = raw_windows(replay, features, window)
     _check_finite(windows, config.dataset)
+    probe: _Probe | None = None
+    if config.tokenizer_candidates > 1:
+        probe = _Probe.of(replay, windows, features, window, config.dataset)
     n_val_eps = min(config.val_episodes, replay.episodes - 1)
     val_eps: NDArray[np.int64] | list[int] = (
         rng.choice(replay.episodes, size=n_val_eps, replace=False) if n_val_eps > 0 else []
@@ -260,7 +291,10 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
     run.maybe_resume(model, meta)
 
     if model.tokenizer is not None and run.stage == "tokenizer":
-        _train_tokenizer(model, train_n, meta, run)
+        if probe is None:
+            _train_tokenizer(model, train_n, meta, run)
+        else:
+            _choose_tokenizer(model, train_n, val_n, probe, meta, run, out)
     model.eval()
     if run.stage == "tokenizer":
         latents = _encode_all(model, train_n, device)
@@ -280,7 +314,8 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
         seconds=round(time.perf_counter() - t0 + run.resumed_seconds, 2),
         tokenizer_steps=run.steps["tokenizer"], diffusion_steps=run.steps["diffusion"],
         tokenizer_l1=_mean_tail(run.curves["tokenizer_l1"]),
-        diffusion_loss=_mean_tail(run.curves["diffusion_loss"]), curves=run.curves,
+        diffusion_loss=_mean_tail(run.curves["diffusion_loss"]),
+        tokenizer_selection=run.candidates, curves=run.curves,
     )
     if dist.main:
         save_checkpoint(ckpt, model, meta)
@@ -335,6 +370,10 @@ class _Run:
         self.steps = {"tokenizer": 0, "diffusion": 0}
         self.curves: dict[str, list[float]] = {"tokenizer_l1": [], "diffusion_loss": []}
         self.optimizer: dict[str, Any] | None = None
+        self.candidate = 0
+        """The tokenizer candidate stage 1 is training (``tokenizer_candidates`` > 1)."""
+        self.candidates: list[dict[str, Any]] = []
+        """The probe and accuracy of each finished candidate."""
         self.ema: dict[str, Any] | None = None
         self.resumed_seconds = 0.0
         self._t0 = time.perf_counter()
@@ -361,6 +400,8 @@ class _Run:
         self.steps = json.loads(blob["steps"])
         self.curves = json.loads(blob["curves"])
         self.optimizer, self.ema = blob["optimizer"], blob.get("ema")
+        self.candidate = int(blob.get("candidate", 0))
+        self.candidates = json.loads(blob.get("candidates", "[]"))
         self.rng.bit_generator.state = json.loads(blob["rng"])
         self.noise.set_state(blob["noise"])
         self.resumed_seconds = float(blob["seconds"])
@@ -379,6 +420,7 @@ class _Run:
             "steps": json.dumps(self.steps), "curves": json.dumps(self.curves),
             "model": model.state_dict(), "meta": meta.to_json(),
             "optimizer": optimizer.state_dict(), "ema": ema,
+            "candidate": self.candidate, "candidates": json.dumps(self.candidates),
             "rng": json.dumps(self.rng.bit_generator.state), "noise": self.noise.get_state(),
             "seconds": self.resumed_seconds + now - self._t0,
         }
@@ -388,6 +430,12 @@ class _Run:
 
     def finished(self) -> None:
         self.path.unlink(missing_ok=True)
+        for k in range(self.cfg.tokenizer_candidates):
+            self.candidate_path(k).unlink(missing_ok=True)
+
+    def candidate_path(self, k: int) -> Path:
+        """Where a finished tokenizer candidate's weights wait for the choice."""
+        return self.path.with_name(f"tokenizer-candidate-{k}.pt")
 
     def batches(self, n: int) -> list[np.ndarray]:
         return _batches(n, self.cfg.batch_size, self.rng)
@@ -412,18 +460,23 @@ def _train_tokenizer(model: RDPModel, w: Windows, meta: PolicyMeta, run: _Run) -
         run.optimizer = None
     per_epoch = math.ceil(len(w) / cfg.batch_size)
     total = per_epoch * cfg.tokenizer_epochs
+    done = run.candidate * total  # the steps of the candidates before this one
     set_lr = _schedule(opt, total, warmup=min(100, total // 10 + 1))
     c = tok.config
     tok.train()
-    with _progress(total, "stage 1/2 tokenizer", cfg.progress and dist.main) as bar:
-        bar.update(run.steps["tokenizer"])
+    desc = "stage 1/2 tokenizer"
+    if cfg.tokenizer_candidates > 1:
+        desc += f" {run.candidate + 1}/{cfg.tokenizer_candidates}"
+    curve = run.curves.setdefault(_candidate_curve(run), [])
+    with _progress(total, desc, cfg.progress and dist.main) as bar:
+        bar.update(run.steps["tokenizer"] - done)
         while run.epoch < cfg.tokenizer_epochs:
             epoch_l1 = []
             for idx in run.batches(len(w)):
                 eps = run.randn(len(idx), c.latent_steps, c.latent_dim)
                 part = dist.part(len(idx))
                 b = _tensors(w, idx[part], dist.device)
-                set_lr(run.steps["tokenizer"])
+                set_lr(run.steps["tokenizer"] - done)
                 losses = train(b["actions"], b["feedback"] if feedback else None, eps[part])
                 share = losses["loss"].sum() * (dist.world / len(idx))
                 opt.zero_grad(set_to_none=True)
@@ -433,10 +486,115 @@ def _train_tokenizer(model: RDPModel, w: Windows, meta: PolicyMeta, run: _Run) -
                 run.steps["tokenizer"] += 1
                 epoch_l1.append(float(dist.sum(losses["l1"].sum())) / len(idx))
                 bar.update(1)
-            run.curves["tokenizer_l1"].append(float(np.mean(epoch_l1)))
-            bar.set_postfix(l1=f"{run.curves['tokenizer_l1'][-1]:.4f}")
+            curve.append(float(np.mean(epoch_l1)))
+            bar.set_postfix(l1=f"{curve[-1]:.4f}")
             run.epoch += 1
             run.save(model, meta, opt, None)
+
+
+def _candidate_curve(run: _Run) -> str:
+    return ("tokenizer_l1" if run.cfg.tokenizer_candidates == 1
+            else f"tokenizer_l1/{run.candidate}")
+
+
+@dataclass(frozen=True)
+class _Probe:
+    """What the feedback probe reads to judge a tokenizer candidate: every raw window and the
+    TCP force at its action steps."""
+
+    windows: Windows
+    force: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, replay: ReplayData, windows: Windows, features: FeatureSpec,
+           window: WindowSpec, dataset: Path) -> _Probe:
+        """Stops before any training when the dataset cannot be probed."""
+        force = window_force(replay, features.arms[0], window.horizon,
+                             f"{dataset} (--tokenizer-candidates)")
+        if not len(in_contact_windows(force, PROBE_CONTACT_N)):
+            raise InputError(f"{dataset}: no window stays in contact (> {PROBE_CONTACT_N:g} N) "
+                             "through its chunk, so the probe that chooses among tokenizer "
+                             "candidates has nothing to read; train with one candidate")
+        return cls(windows, force)
+
+
+PROBE_CONTACT_N = 3.0
+"""The force that counts as contact when tokenizer candidates are probed (N)."""
+
+
+def choose_tokenizer(candidates: list[dict[str, Any]]) -> int:
+    """Of the candidates whose decoder presses on when the feedback says contact is lost
+    (``lost_contact_mm`` <= 0), the one with the lowest reconstruction error (``l1``); when
+    every one retracts, the one that retracts least. Reactivity first, because a decoder
+    that retracts loses the contact the task needs, however accurate it is."""
+    if not candidates:
+        raise ValueError("no tokenizer candidates to choose from")
+    pressing = [i for i, c in enumerate(candidates) if c["lost_contact_mm"] <= 0.0]
+    if pressing:
+        return min(pressing, key=lambda i: candidates[i]["l1"])
+    return min(range(len(candidates)), key=lambda i: candidates[i]["lost_contact_mm"])
+
+
+def _choose_tokenizer(model: RDPModel, train_w: Windows, val_w: Windows, probe: _Probe,
+                      meta: PolicyMeta, run: _Run, out: Path) -> None:
+    """Stage 1 with several candidates: each trained from its own initialisation, probed and
+    kept on disk (a resumed run goes on with the candidate it stopped in), then the chosen one
+    loaded into ``model``."""
+    cfg, dist = run.cfg, run.dist
+    tok = model.tokenizer
+    assert tok is not None
+    kept: dict[int, dict[str, Tensor]] = {}
+    while run.candidate < cfg.tokenizer_candidates:
+        k = run.candidate
+        if k > 0 and run.epoch == 0:  # a fresh start: candidate 0 is the model as built
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(cfg.seed + 7919 * k)
+                fresh = build_model(meta).tokenizer
+            assert fresh is not None
+            tok.load_state_dict(fresh.state_dict())
+        _train_tokenizer(model, train_w, meta, run)
+        scored = val_w if len(val_w) else train_w
+        r = tokenizer_response(tok, meta, probe.windows, probe.force,
+                               contact_n=PROBE_CONTACT_N, source=str(cfg.dataset))
+        run.candidates.append({
+            "candidate": k, "lost_contact_mm": round(r.lost_contact_mm, 3),
+            "along_mm": r.along_mm[r.scales.index(0.0)].round(3).tolist(),
+            "steps": list(r.steps), "windows": r.windows,
+            "l1": round(_tokenizer_l1(tok, scored, cfg.model.uses_feedback, dist.device), 5),
+            "l1_on": "held out" if len(val_w) else "training",
+        })
+        kept[k] = copy.deepcopy(tok.state_dict())
+        if dist.main:
+            torch.save(kept[k], run.candidate_path(k))
+        run.candidate, run.epoch = k + 1, 0
+    chosen = choose_tokenizer(run.candidates)
+    for c in run.candidates:
+        c["chosen"] = c["candidate"] == chosen
+    state = kept.get(chosen)
+    if state is None:  # trained before this run was resumed
+        state = torch.load(run.candidate_path(chosen), map_location=dist.device,
+                           weights_only=True)
+    tok.load_state_dict(state)
+    run.curves["tokenizer_l1"] = run.curves[f"tokenizer_l1/{chosen}"]
+    meta.training["tokenizer_candidate"] = chosen
+    if dist.main:
+        print(f"{out}: tokenizer candidate {chosen} of {cfg.tokenizer_candidates} chosen "
+              "(lost contact: " + ", ".join(
+                  f"{c['candidate']}: {c['lost_contact_mm']:+.1f} mm" for c in run.candidates)
+              + "; > 0 retracts)", flush=True)
+
+
+@torch.no_grad()
+def _tokenizer_l1(tok: AsymmetricTokenizer, w: Windows, feedback: bool, device: str,
+                  max_windows: int = 1024) -> float:
+    """Mean normalised reconstruction error of ``w``'s action chunks (posterior mean)."""
+    idx = np.linspace(0, len(w) - 1, min(len(w), max_windows)).astype(int)
+    b = _tensors(w, idx, device)
+    was_training = tok.training
+    tok.eval()
+    recon = tok.decode(tok.encode(b["actions"])[0], b["feedback"] if feedback else None)
+    tok.train(was_training)
+    return float((recon - b["actions"]).abs().mean())
 
 
 class _TokenizerLoss(nn.Module):

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.conftest import REPO, tactar_command
+from tests.conftest import REPO, kill_when, tactar_command
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -57,9 +57,6 @@ def test_an_interrupted_training_resumes_where_it_stopped(wipe_zarr: Path,
                                                           tmp_path: Path) -> None:
     """Killed mid-run, the same command in the same folder goes on from RUN/resume.pt and
     ends with the checkpoint an uninterrupted run writes."""
-    import signal
-    import time
-
     args = [*ARGS[:-1], "--tokenizer-epochs", "4", "--diffusion-epochs", "12",
             "--resume-every-s", "0"]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
@@ -71,15 +68,8 @@ def test_an_interrupted_training_resumes_where_it_stopped(wipe_zarr: Path,
     proc = subprocess.Popen([*tactar_command(), "train", str(wipe_zarr), "--out", str(run),
                              *args], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (run / "resume.pt").is_file() and (run / "policy.pt").is_file():
-                break  # stage 1 done, stage 2 under way
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGKILL)
-    finally:
-        proc.wait(timeout=30)
+    # stage 1 done, stage 2 under way
+    kill_when(proc, lambda: (run / "resume.pt").is_file() and (run / "policy.pt").is_file())
     assert (run / "resume.pt").is_file() and not (run / "training.json").exists()
     again = subprocess.run([*tactar_command(), "train", str(wipe_zarr), "--out", str(run),
                             *args], capture_output=True, text=True, env=env, timeout=300)

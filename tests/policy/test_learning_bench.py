@@ -118,3 +118,21 @@ def test_each_variant_changes_only_its_own_setting_of_the_training(tmp_path: Pat
         assert c.feedback == ("force" if variant == "rdp-force" else "auto"), variant
         assert c.window.relative == (variant != "rdp-absolute"), variant
         assert c.out_dir == tmp_path / variant
+        assert c.tokenizer_candidates == 1, variant
+
+
+def test_tokenizer_candidates_go_to_the_variants_the_probe_can_read(tmp_path: Path) -> None:
+    """--tokenizer-candidates reaches every RDP variant whose decoder reads feedback in the
+    TCP frame; DP, the symmetric and absolute ablations and an anchored task train one."""
+    from tactar.bench.learning import VARIANTS, LearningLoad, _training_key, train_config
+
+    load = LearningLoad(tokenizer_candidates=3, anchors={"peel": "cucumber"})
+    got = {v: train_config("wipe", v, tmp_path / "d.zarr", tmp_path / v, load)
+           .tokenizer_candidates for v in VARIANTS}
+    assert got == {"rdp": 3, "dp": 1, "rdp-symmetric": 1, "rdp-force": 3, "rdp-absolute": 1,
+                   "rdp-small-latent": 3}
+    assert train_config("peel", "rdp", tmp_path / "d.zarr", tmp_path / "p", load
+                        ).tokenizer_candidates == 1
+    # a run folder made with other candidates is another training: its key says so
+    assert _training_key("wipe", "rdp", load)["tokenizer_candidates"] == 3
+    assert "tokenizer_candidates" not in _training_key("wipe", "rdp", LearningLoad())
