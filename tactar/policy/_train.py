@@ -295,6 +295,9 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
             _train_tokenizer(model, train_n, meta, run)
         else:
             _choose_tokenizer(model, train_n, val_n, probe, meta, run, out)
+    if run.candidates:  # also when resumed in stage 2: the checkpoint says which was kept
+        meta.training["tokenizer_candidate"] = next(
+            c["candidate"] for c in run.candidates if c.get("chosen"))
     model.eval()
     if run.stage == "tokenizer":
         latents = _encode_all(model, train_n, device)
@@ -576,7 +579,6 @@ def _choose_tokenizer(model: RDPModel, train_w: Windows, val_w: Windows, probe: 
                            weights_only=True)
     tok.load_state_dict(state)
     run.curves["tokenizer_l1"] = run.curves[f"tokenizer_l1/{chosen}"]
-    meta.training["tokenizer_candidate"] = chosen
     if dist.main:
         print(f"{out}: tokenizer candidate {chosen} of {cfg.tokenizer_candidates} chosen "
               "(lost contact: " + ", ".join(
