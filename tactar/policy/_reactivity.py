@@ -96,9 +96,8 @@ def feedback_response(checkpoint: str | Path, dataset: str | Path, *, contact_n:
     """Probe ``checkpoint``'s fast policy on the in-contact windows of ``dataset`` (a zarr
     export with the keys it was trained on; its TCP wrench gives the contact force)."""
     model, meta = load_checkpoint(checkpoint)
-    if model.tokenizer is None:
-        raise InputError(f"{checkpoint}: a Diffusion Policy has no fast policy to probe")
     check_probeable(meta.model, meta.window, str(checkpoint))
+    assert model.tokenizer is not None  # an RDP's, checked above
     replay = load_replay(dataset)
     force = window_force(replay, meta.features.arms[0], meta.window.horizon,
                          str(dataset))

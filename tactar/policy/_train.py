@@ -709,10 +709,8 @@ def _validate(model: RDPModel, meta: PolicyMeta, w: Windows, cfg: TrainConfig, d
     b = _tensors(w, idx, device)
     tok = model.tokenizer
     feedback = b["feedback"] if cfg.model.uses_feedback else None
-    l1 = 0.0
-    if tok is not None:
-        recon = tok.decode(tok.encode(b["actions"])[0], feedback)
-        l1 = float((recon - b["actions"]).abs().mean())
+    l1 = 0.0 if tok is None else _tokenizer_l1(tok, w, cfg.model.uses_feedback, device,
+                                               max_windows)
     gen = torch.Generator(device=device).manual_seed(cfg.seed)
     z = model.diffusion.sample(model.condition(b["proprio"], b["images"]), generator=gen)
     z = z * torch.from_numpy(meta.latent_std).to(z) + torch.from_numpy(meta.latent_mean).to(z)
