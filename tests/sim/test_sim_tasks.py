@@ -3,9 +3,13 @@ everything is seeded, and the arms holding still score 0."""
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 import pytest
 
 from tactar.errors import ConfigError
+from tactar.geometry import Transform
 from tactar.sim import SimRunConfig, run_sim
 from tactar.sim.tasks import make_task
 
@@ -71,8 +75,6 @@ def test_the_wipe_sponge_gives_and_the_arm_feels_its_force() -> None:
     """The eraser's pad is a spring: the expert presses it ~1 cm in for a mid-band force
     (so a policy a few mm off stays in the band), and the force reaches the TCP wrench
     through the pad, which is payload too."""
-    import numpy as np
-
     from tactar.sim import open_episode
     from tactar.sim.tasks._base import EXPERT_HZ, contact_normal_force
     from tactar.sim.tasks.wipe import FORCE_BAND_N
@@ -102,8 +104,6 @@ def test_the_lift_pads_give_and_each_arm_feels_its_clamp() -> None:
     """Each handle's foam pad is a spring: at the expert's clamp force the pads are pressed
     millimetres in (a few mm of error stay under the squeeze limit) and each arm's TCP
     wrench carries its pad's clamp force."""
-    import numpy as np
-
     from tactar.sim import open_episode
     from tactar.sim.tasks._base import EXPERT_HZ
 
@@ -128,3 +128,56 @@ def test_the_lift_pads_give_and_each_arm_feels_its_clamp() -> None:
     assert len(clamped) > 1000  # both arms through the lift and the hold
     assert np.median(compression) > 0.003
     assert np.median(np.abs(felt - force) / force) < 0.25
+
+
+class _TargetLog:
+    """The robot the expert drives (DART-pushed as `tactar record --push` does), keeping each
+    arm's target as the expert sent it."""
+
+    def __init__(self, robot: Any, seed: int) -> None:
+        from tactar.record._sim import PushedTargets
+
+        self.robot = robot
+        self.pushed = PushedTargets(robot, max_m=0.008, every_s=1.5,
+                                    rng=np.random.default_rng([seed, 1]))
+        self.sent: dict[str, np.ndarray] = {}
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.robot, name)
+
+    def set_tcp_target(self, arm: str, T_world_target: Transform) -> Transform | None:
+        self.sent[arm] = np.asarray(T_world_target.position).copy()
+        return self.pushed.set_tcp_target(arm, T_world_target)
+
+
+@pytest.mark.parametrize(("task", "seed"), [("peel", 6), ("peel", 11), ("peel", 13),
+                                            ("wipe", 6), ("lift", 6)])
+def test_the_expert_never_stands_still_between_moves(task: str, seed: int) -> None:
+    """A demonstration that stands still for a time nothing shows (a waypoint's settle timing
+    out while a push holds the arm 3-4 mm off it) teaches a policy to stand there: peel
+    policies trained on 3 such demonstrations of 20 hovered over the cucumber for the whole
+    episode on 2 of 10 seeds. From its first move to its last the expert's target moves."""
+    from tactar.sim import open_episode
+    from tactar.sim.tasks._base import EXPERT_HZ
+
+    with open_episode(task, seed=seed, tactile=False, cameras=False) as ep:
+        log = _TargetLog(ep.robot, seed)
+        expert = ep.task.expert(log)
+        every = max(1, round(1.0 / (EXPERT_HZ * ep.robot.control_dt_s)))
+        targets: list[np.ndarray] = []
+        for k in range(round(ep.task.default_seconds / ep.robot.control_dt_s)):
+            if k % every == 0:
+                if next(expert, StopIteration) is StopIteration:
+                    break
+                targets.append(np.concatenate([log.sent[a] for a in sorted(log.sent)])
+                               if log.sent else np.zeros(3 * len(ep.robot.arm_names)))
+            ep.robot.step()
+    steps = np.linalg.norm(np.diff(np.asarray(targets), axis=0), axis=1)
+    moving = np.flatnonzero(steps > 1e-5)
+    assert len(moving) > 100  # the expert moved (grasp -> approach -> contact)
+    first, last = int(moving[0]), int(moving[-1])
+    still = longest = 0
+    for s in steps[first:last + 1]:
+        still = still + 1 if s <= 1e-5 else 0
+        longest = max(longest, still)
+    assert longest / EXPERT_HZ < 0.6, f"the target stood still {longest / EXPERT_HZ:.2f} s"

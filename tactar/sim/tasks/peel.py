@@ -151,11 +151,14 @@ class PeelTask(SimTask):
     def expert(self, robot: SimRobot) -> Iterator[None]:
         cmd = Commander(robot)
         yield from cmd.grasp(("main",), force_n=GRASP_FORCE_N)
+        # no waits between the moves: every phase shows in the arm's motion (see move_to; a
+        # settle that times out 3-4 mm off the waypoint stood 3 of 20 demonstrations still
+        # for 1.3 s, and policies then hovered over the cucumber for the whole episode)
         yield from cmd.move_to(
-            {"main": pose(TOOL_START + np.array([0.0, 0.0, 0.06]))}, speed_m_s=0.2
+            {"main": pose(TOOL_START + np.array([0.0, 0.0, 0.06]))}, speed_m_s=0.2, settle_s=0.0
         )
         s0 = -CUCUMBER_HALF_M - 0.012
-        yield from cmd.move_to({"main": self.stroke_pose(s0, 0.04)}, speed_m_s=0.2)
+        yield from cmd.move_to({"main": self.stroke_pose(s0, 0.04)}, speed_m_s=0.2, settle_s=0.0)
         yield from self._stroke(cmd, robot, s0, CUCUMBER_HALF_M + 0.015)
 
     def _stroke(self, cmd: Commander, robot: SimRobot, s0: float, s1: float) -> Iterator[None]:
