@@ -135,10 +135,10 @@ class _TargetLog:
     arm's target as the expert sent it."""
 
     def __init__(self, robot: Any, seed: int) -> None:
-        from tactar.record._sim import PushedTargets
+        from tactar.record._sim import PushedTargets, SimRecordConfig
 
         self.robot = robot
-        self.pushed = PushedTargets(robot, max_m=0.008, every_s=1.5,
+        self.pushed = PushedTargets(robot, max_m=0.008, every_s=SimRecordConfig.push_every_s,
                                     rng=np.random.default_rng([seed, 1]))
         self.sent: dict[str, np.ndarray] = {}
 
@@ -157,18 +157,20 @@ def test_the_expert_never_stands_still_between_moves(task: str, seed: int) -> No
     out while a push holds the arm 3-4 mm off it) teaches a policy to stand there: peel
     policies trained on 3 such demonstrations of 20 hovered over the cucumber for the whole
     episode on 2 of 10 seeds. From its first move to its last the expert's target moves."""
+    from tactar.record._sim import _ExpertDriver
     from tactar.sim import open_episode
     from tactar.sim.tasks._base import EXPERT_HZ
 
     with open_episode(task, seed=seed, tactile=False, cameras=False) as ep:
         log = _TargetLog(ep.robot, seed)
-        expert = ep.task.expert(log)
         every = max(1, round(1.0 / (EXPERT_HZ * ep.robot.control_dt_s)))
+        drive = _ExpertDriver(ep.task.expert(log), every)  # as `tactar record` steps it
         targets: list[np.ndarray] = []
         for k in range(round(ep.task.default_seconds / ep.robot.control_dt_s)):
+            drive(k)
+            if drive.expert is None:
+                break
             if k % every == 0:
-                if next(expert, StopIteration) is StopIteration:
-                    break
                 targets.append(np.concatenate([log.sent[a] for a in sorted(log.sent)])
                                if log.sent else np.zeros(3 * len(ep.robot.arm_names)))
             ep.robot.step()
