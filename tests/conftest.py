@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -112,3 +113,22 @@ def trained(wipe_zarr: Path, tmp_path_factory: pytest.TempPathFactory):
                                  window=WindowSpec(horizon=16), tokenizer_epochs=25,
                                  diffusion_epochs=25, batch_size=64, progress=False,
                                  objects=False))
+
+
+def pressing_down(checkpoint: Path, R_world_tcp: np.ndarray, depth_m: float = 0.04):
+    """``checkpoint``'s model with a fast policy that asks for the same action whatever the
+    plan: ``depth_m`` straight down (world -z) from the TCP the chunk starts at (its rotation
+    ``R_world_tcp``), unrotated, so that every plan moves the arm down until it presses on
+    what is below."""
+    import torch
+
+    from tactar.policy import load_checkpoint
+    from tactar.schema import pose9_from_parts
+
+    model, meta = load_checkpoint(checkpoint)
+    step = pose9_from_parts(R_world_tcp.T @ np.array([0.0, 0.0, -depth_m]), np.eye(3))
+    action = meta.action_norm(np.concatenate([step, [0.0]]))  # pose9 + gripper width
+    with torch.no_grad():
+        model.tokenizer.head.weight.zero_()
+        model.tokenizer.head.bias.copy_(torch.as_tensor(action))
+    return model, meta

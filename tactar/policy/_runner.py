@@ -9,7 +9,7 @@ of the chunk is used up, and sends the fast policy's action for this step.
 from __future__ import annotations
 
 import time
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -172,14 +172,31 @@ class PolicyRunner:
 
     def over_force(self, states: dict[str, ArmState]) -> str | None:
         """Why the contact force calls for the safety stop (an arm over the limit), or None."""
+        return self.over_limit({arm: float(np.linalg.norm(state.wrench_tcp[:3]))
+                                for arm, state in states.items()})
+
+    def over_limit(self, forces_n: Mapping[str, float]) -> str | None:
+        """Why these TCP contact forces (N, per arm) call for the safety stop, or None."""
         limit = self.config.max_contact_force_n
         if limit is None:
             return None
-        for arm, state in states.items():
-            force = float(np.linalg.norm(state.wrench_tcp[:3]))
+        for arm, force in forces_n.items():
             if force > limit:
                 return f"{arm}: contact force {force:.1f} N > {limit:g} N"
         return None
+
+    def guard(self, forces_n: Mapping[str, float]) -> bool:
+        """The safety stop between policy steps, for a caller that reads the force faster than
+        the policy steps (the simulator's control tick, a robot's state stream): a chunk
+        executed at 24 Hz moves the arm 42 ms between two of :meth:`step`'s checks, time
+        enough to press a stiff contact far past the limit. Over it, every arm holds and the
+        runner stops; returns whether the runner is stopped."""
+        if self.stopped is None:
+            over = self.over_limit(forces_n)
+            if over is not None:
+                self.hold()
+                self.stopped = over
+        return self.stopped is not None
 
     def send(self, targets: dict[str, tuple[NDArray[np.float32], float]], *,
              skip: Collection[str] = ()) -> int:

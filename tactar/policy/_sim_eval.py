@@ -178,12 +178,16 @@ class _PolicyDriver:
 
     def __call__(self, tick: int) -> None:
         robot = self.ep.robot
+        forces = {}
+        for arm in robot.arm_names:
+            w = robot.arm_handles(arm).wrench
+            forces[arm] = math.sqrt(float(w[:3] @ w[:3]))
+        self.max_force = max(self.max_force, *forces.values())
+        self.runner.guard(forces)  # the safety stop at the control rate, not the policy's
         if robot.time_ns >= self.next_ns:
             self.next_ns += self.period_ns
             self.runner.step()
         for arm in robot.arm_names:
-            w = robot.arm_handles(arm).wrench
-            self.max_force = max(self.max_force, math.sqrt(float(w[:3] @ w[:3])))
             p = robot.get_state(arm).T_world_tcp.position
             self.travel += float(np.linalg.norm(p - self.last[arm]))
             self.last[arm] = p.copy()

@@ -188,11 +188,17 @@ class LivePolicy:
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self.policy.reset()
         self.planner.start()  # it loads the checkpoint while the fast loop holds
+        sim = self.core.rig.robot
+        if hasattr(sim, "add_tick_callback") and hasattr(sim, "arm_handles"):
+            sim.add_tick_callback(self._guard_tick)  # the force stop at the control rate
         t = threading.Thread(target=self._fast_loop, name="tactar-policy", daemon=True)
         t.start()
         self._threads.append(t)
 
     def close(self) -> None:
+        sim = self.core.rig.robot
+        if hasattr(sim, "remove_tick_callback"):
+            sim.remove_tick_callback(self._guard_tick)
         self._stop.set()
         for t in self._threads:
             t.join(timeout=5.0)
@@ -272,6 +278,25 @@ class LivePolicy:
                 except Exception:
                     log.exception("policy stop failed")
 
+    def _guard_tick(self, sim: Any) -> None:
+        """After every control tick of a simulated arm (the simulation thread, under its
+        lock): the fast loop checks the force at 24 Hz, time for a chunk to press a stiff
+        contact far past the limit between two checks (a real arm's own force limit plays
+        this part on hardware)."""
+        forces = {}
+        for arm in self.arms:
+            w = sim.arm_handles(arm).wrench
+            forces[arm] = math.sqrt(float(w[0] ** 2 + w[1] ** 2 + w[2] ** 2))
+        over = self.runner.over_limit(forces)
+        if over is None:
+            return
+        if self.stopped is None:
+            self.stop(over)
+            return
+        for arm in self.arms:  # a target the fast loop sent as the stop came: hold again
+            if not self._taken[arm] and sim.get_state(arm).T_world_target is not None:
+                self.robot.hold(arm)
+
     def _step_once(self) -> None:
         self._step += 1
         engaged = {arm: self.core.teleop.status(arm).engaged for arm in self.arms}
@@ -300,6 +325,8 @@ class LivePolicy:
         if self._executed >= self.runner.execute_steps:
             self._request()
         targets = self.policy.act(obs)  # FloatingPointError -> stop, hold
+        if self.stopped is not None:  # the force stop came from the control tick meanwhile
+            return
         self._held = False
         self.stats.rejected_targets += self.runner.send(  # the operator has the engaged arms
             targets, skip={arm for arm, on in engaged.items() if on})

@@ -220,6 +220,50 @@ def test_contact_force_over_the_limit_stops_the_policy(trained: TrainResult) -> 
         assert runner.stats.steps == 1 and robot.get_state("main").T_world_target is None
 
 
+def test_the_force_stop_trips_on_the_control_tick_not_the_next_policy_step(
+        trained: TrainResult, tmp_path: Path) -> None:
+    """A chunk executed at 24 Hz moves the arm for 42 ms between two policy steps; pressed
+    onto the pedestal, the force jumps from 9 N to 77 N in one 8 ms control tick and to 111 N
+    in the next. The stop must come on the tick the force passes the limit (as `tactar eval`
+    steps the policy), holding the arm there."""
+    from tactar.policy import save_checkpoint
+    from tactar.policy._sim_eval import _PolicyDriver, _SimReadings
+    from tactar.record._sim import stream_names
+    from tactar.sim import open_episode
+    from tests.conftest import pressing_down
+
+    with open_episode("wipe", seed=1000, tactile_images=False, cameras=False) as ep:
+        robot = ep.robot
+        R_world_tcp = robot.get_state("main").T_world_tcp.rotation
+        save_checkpoint(tmp_path / "policy.pt", *pressing_down(trained.checkpoint, R_world_tcp))
+        policy = RDPPolicy.load(tmp_path / "policy.pt")
+        sensors, _ = stream_names(ep)
+        runner = PolicyRunner(policy, robot, _SimReadings(sensors, {}, ep.task),
+                              RunnerConfig(max_contact_force_n=10.0))
+        drive = _PolicyDriver(ep, runner)
+        ticks_between_steps = round(1.0 / (policy.features.rate_hz * robot.control_dt_s))
+        assert ticks_between_steps >= 4  # several control ticks pass between policy steps
+        for tick in range(round(2.0 / robot.control_dt_s)):
+            w = robot.arm_handles("main").wrench
+            force = float(np.linalg.norm(w[:3]))
+            drive(tick)
+            if force > 10.0:
+                break
+            assert runner.stopped is None
+            robot.step()
+        else:
+            pytest.fail("the arm never pressed on the pedestal")
+        assert runner.stopped is not None and "contact force" in runner.stopped
+        assert robot.get_state("main").T_world_target is None  # holding from this tick on
+        steps = runner.stats.steps
+        stop_tick = tick
+        for later in range(stop_tick + 1, stop_tick + 4 * ticks_between_steps):
+            robot.step()
+            drive(later)
+        assert runner.stats.steps == steps  # stopped: the policy acts no more
+        assert robot.get_state("main").T_world_target is None
+
+
 def test_a_policy_for_one_arm_refuses_a_bimanual_robot(trained: TrainResult) -> None:
     from tactar.sim import open_episode
 

@@ -17,7 +17,7 @@ import pytest
 from tactar.errors import ConfigError
 from tactar.record import load_episode
 from tactar.server import ServerThread, build_rig
-from tests.conftest import tactar_command
+from tests.conftest import pressing_down, tactar_command
 from tests.server.server_doubles import (
     TOKEN,
     WsClient,
@@ -187,25 +187,6 @@ def test_a_missing_or_foreign_policy_is_one_clear_error(tmp_path: Path, trained)
         ServerThread(settings, rig=build_rig(settings)).start()
 
 
-def pressing_down(checkpoint: Path, rig, depth_m: float = 0.04):
-    """``checkpoint``'s model with a fast policy that asks for the same action whatever the
-    plan: ``depth_m`` straight down (world -z) from the TCP the chunk starts at, unrotated, so
-    that every plan moves the arm down until it presses on what is below."""
-    import torch
-
-    from tactar.policy import load_checkpoint
-    from tactar.schema import pose9_from_parts
-
-    model, meta = load_checkpoint(checkpoint)
-    R_world_tcp = rig.robot.get_state("main").T_world_tcp.rotation
-    step = pose9_from_parts(R_world_tcp.T @ np.array([0.0, 0.0, -depth_m]), np.eye(3))
-    action = meta.action_norm(np.concatenate([step, [0.0]]))  # pose9 + gripper width
-    with torch.no_grad():
-        model.tokenizer.head.weight.zero_()
-        model.tokenizer.head.bias.copy_(torch.as_tensor(action))
-    return model, meta
-
-
 @pytest.mark.parametrize("fault", ["nan", "force", "planner"])
 def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
         tmp_path: Path, trained, fault: str) -> None:
@@ -226,7 +207,8 @@ def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
     rig = build_rig(settings)
     if fault == "force":  # a real checkpoint that presses the arm down onto the table
         run = tmp_path / "presser"
-        save_checkpoint(run / "policy.pt", *pressing_down(trained.checkpoint, rig))
+        R_world_tcp = rig.robot.get_state("main").T_world_tcp.rotation
+        save_checkpoint(run / "policy.pt", *pressing_down(trained.checkpoint, R_world_tcp))
         settings = settings.model_copy(update={"policy": run, "policy_max_force_n": 2.0})
     start_z = rig.robot.get_state("main").T_world_tcp.position[2]
     with ServerThread(settings, rig=rig) as srv, \

@@ -183,3 +183,18 @@ def test_the_expert_never_stands_still_between_moves(task: str, seed: int) -> No
         still = still + 1 if s <= 1e-5 else 0
         longest = max(longest, still)
     assert longest / EXPERT_HZ < 0.6, f"the target stood still {longest / EXPERT_HZ:.2f} s"
+
+
+@pytest.mark.parametrize(("seed", "least"), [(12, 1.0), (13, 0.5), (2, 1.0)])
+def test_the_wipe_expert_follows_a_vase_moved_past_its_pads_travel(seed: int,
+                                                                   least: float) -> None:
+    """After contact the vase moves 15-25 mm away (and up to 10 mm aside); the expert follows
+    it through the force from the surface it touched. With its standoff bounded by the pad's
+    30 mm travel it stopped short at 0.9-1.0 N (under the band's 2 N, where it searches but
+    does not wipe) and scored 0 on seeds 12 and 13 (13 now loses 2 marks of 30 to the vase's
+    sideways move: 0.5)."""
+    r = run_sim(SimRunConfig(task="wipe", variation="after-contact", scripted=True, seed=seed,
+                             **FAST))
+    assert r.perturbed_at_s is not None and r.perturbed_at_s > r.first_contact_s
+    assert r.score >= least, r.task_info
+    assert r.max_tool_contact_force_n < 20.0

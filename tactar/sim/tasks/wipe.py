@@ -53,6 +53,7 @@ GRASP_FORCE_N = 25.0
 FORCE_GAIN_M_PER_NS = 0.006  # standoff rate per N of force error (0.33 s on the pad)
 APPROACH_STANDOFF_M = 0.025  # where the slow (2 cm/s) approach to the surface starts
 PASSES = 1
+FOLLOW_MARGIN_M = 0.03  # how far past the touched surface a lost contact is searched for
 
 
 def mark_positions() -> np.ndarray:
@@ -240,7 +241,9 @@ class WipeTask(SimTask):
                 if abs(phi) >= phi0 and np.sign(phi) == direction:
                     direction = -direction
                     passes += 1
-            standoff = float(np.clip(standoff, -PAD_TRAVEL_M, 0.05))
+            # below the touched surface by more than the pad gives: where the vase moved away
+            # (up to 25 mm and 10 mm aside) the eraser must follow it past its old surface
+            standoff = float(np.clip(standoff, -PAD_TRAVEL_M - FOLLOW_MARGIN_M, 0.05))
             if in_contact and touched is None:
                 touched = self.holder.T_world_object
             cmd.send("main", self.surface_pose(phi, standoff, touched))
