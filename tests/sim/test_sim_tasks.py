@@ -192,7 +192,7 @@ def test_the_wipe_expert_follows_a_vase_moved_past_its_pads_travel(seed: int,
     it through the force from the surface it touched. With its standoff bounded by the pad's
     30 mm travel it stopped short at 0.9-1.0 N (under the band's 2 N, where it searches but
     does not wipe) and scored 0 on seeds 12 and 13 (13 now loses 2 marks of 30 to the vase's
-    sideways move: 0.5)."""
+    sideways move: 0.5); on seed 2 the vase stays within reach, and is followed as before."""
     r = run_sim(SimRunConfig(task="wipe", variation="after-contact", scripted=True, seed=seed,
                              **FAST))
     assert r.perturbed_at_s is not None and r.perturbed_at_s > r.first_contact_s
