@@ -178,10 +178,7 @@ class _PolicyDriver:
 
     def __call__(self, tick: int) -> None:
         robot = self.ep.robot
-        forces = {}
-        for arm in robot.arm_names:
-            w = robot.arm_handles(arm).wrench
-            forces[arm] = math.sqrt(float(w[:3] @ w[:3]))
+        forces = {arm: robot.contact_force_n(arm) for arm in robot.arm_names}
         self.max_force = max(self.max_force, *forces.values())
         self.runner.guard(forces)  # the safety stop at the control rate, not the policy's
         if robot.time_ns >= self.next_ns:

@@ -189,7 +189,7 @@ class LivePolicy:
         self.policy.reset()
         self.planner.start()  # it loads the checkpoint while the fast loop holds
         sim = self.core.rig.robot
-        if hasattr(sim, "add_tick_callback") and hasattr(sim, "arm_handles"):
+        if hasattr(sim, "add_tick_callback") and hasattr(sim, "contact_force_n"):
             sim.add_tick_callback(self._guard_tick)  # the force stop at the control rate
         t = threading.Thread(target=self._fast_loop, name="tactar-policy", daemon=True)
         t.start()
@@ -283,11 +283,7 @@ class LivePolicy:
         lock): the fast loop checks the force at 24 Hz, time for a chunk to press a stiff
         contact far past the limit between two checks (a real arm's own force limit plays
         this part on hardware)."""
-        forces = {}
-        for arm in self.arms:
-            w = sim.arm_handles(arm).wrench
-            forces[arm] = math.sqrt(float(w[0] ** 2 + w[1] ** 2 + w[2] ** 2))
-        over = self.runner.over_limit(forces)
+        over = self.runner.over_limit({arm: sim.contact_force_n(arm) for arm in self.arms})
         if over is None:
             return
         if self.stopped is None:

@@ -377,6 +377,12 @@ class SimRobot(Robot):
         """Model indices of an arm (for tasks and sensors inside tactar.sim)."""
         return self._arm(name)
 
+    def contact_force_n(self, arm: str) -> float:
+        """The TCP contact force of ``arm`` after the last control tick (N): the simulator's
+        own, without the latency and noise of :meth:`get_state` (for force stops and peaks)."""
+        w = self._arm(arm).wrench
+        return math.sqrt(float(w[:3] @ w[:3]))
+
     def joint_positions(self, arm: str) -> Array:
         """(7,) measured joint positions (rad)."""
         return self.data.qpos[self._arm(arm).ik.qpos_adr].copy()

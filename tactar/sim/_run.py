@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import math
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
@@ -187,9 +186,7 @@ def _run_loop(
                 expert = None
         robot.step()
         for arm in robot.arm_names:
-            w = robot.arm_handles(arm).wrench
-            f = math.sqrt(float(w[:3] @ w[:3]))
-            max_force = max(max_force, f)
+            max_force = max(max_force, robot.contact_force_n(arm))
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
     timed_s = robot.time_s - t_first

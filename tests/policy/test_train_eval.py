@@ -244,8 +244,7 @@ def test_the_force_stop_trips_on_the_control_tick_not_the_next_policy_step(
         ticks_between_steps = round(1.0 / (policy.features.rate_hz * robot.control_dt_s))
         assert ticks_between_steps >= 4  # several control ticks pass between policy steps
         for tick in range(round(2.0 / robot.control_dt_s)):
-            w = robot.arm_handles("main").wrench
-            force = float(np.linalg.norm(w[:3]))
+            force = robot.contact_force_n("main")
             drive(tick)
             if force > 10.0:
                 break
