@@ -13,7 +13,9 @@ variation (none, before-contact, after-contact). The variants are the paper's:
 * ``rdp-absolute``: RDP with world-frame (absolute) actions;
 * ``rdp-small-latent``: RDP whose latent carries less of the chunk (2 numbers per 8 steps
   instead of 8 per 4), so the decoder takes the rest from the feedback (``docs/policy.md``,
-  "Does the fast policy react the right way?").
+  "Does the fast policy react the right way?");
+* ``rdp-small-latent-symmetric``: its ablation: the same small latent, a plain VAE
+  tokenizer (the decoder gets no feedback, so what the latent cannot carry is lost).
 
 Everything is written under ``out/<task>/`` and reused when it is already there (a stopped
 run goes on where it stopped; a training resumes from its ``resume.pt``), but only for the
@@ -49,13 +51,14 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "rdp-force": {"feedback": "force"},
     "rdp-absolute": {"relative": False},
     "rdp-small-latent": {"latent_dim": 2, "downsample": 8},
+    "rdp-small-latent-symmetric": {"latent_dim": 2, "downsample": 8, "tokenizer": "symmetric"},
 }
 VARIATION_NAMES = ("none", "before-contact", "after-contact")
 SCORE_TARGETS = {"peel": 0.8, "wipe": 0.8, "lift": 0.6}
 """Mean score RDP must reach without perturbation (issue 11)."""
 MARGIN_AFTER_CONTACT = 0.3
 """RDP must beat DP by this much after contact (the paper: 0.79-0.88 vs 0.19 on peel)."""
-NOT_JUDGED = ("dp", "rdp-symmetric", "rdp-absolute")
+NOT_JUDGED = ("dp", "rdp-symmetric", "rdp-absolute", "rdp-small-latent-symmetric")
 """The baseline and the ablations meant to lose: no target figures of their own."""
 
 

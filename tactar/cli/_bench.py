@@ -120,7 +120,8 @@ def register(app: typer.Typer) -> None:
                  "pushes only along it")] = "any",
         seeds: Annotated[int, typer.Option(help="evaluation seeds per table cell")] = 10,
         variants: Annotated[str, typer.Option(
-            help="rdp,dp,rdp-symmetric,rdp-force,rdp-absolute,rdp-small-latent (docs/policy.md)")
+            help="of rdp,dp,rdp-symmetric,rdp-force,rdp-absolute,rdp-small-latent,"
+                 "rdp-small-latent-symmetric (docs/policy.md)")
         ] = "rdp,dp,rdp-symmetric,rdp-force,rdp-absolute,rdp-small-latent",
         variations: Annotated[str, typer.Option(
             help="none,before-contact,after-contact")] = "none,before-contact,after-contact",

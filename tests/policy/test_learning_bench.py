@@ -110,6 +110,8 @@ def test_each_variant_changes_only_its_own_setting_of_the_training(tmp_path: Pat
         "rdp-force": base.model,
         "rdp-absolute": base.model,
         "rdp-small-latent": replace(base.model, latent_dim=2, downsample=8),
+        "rdp-small-latent-symmetric": replace(base.model, latent_dim=2, downsample=8,
+                                              tokenizer="symmetric"),
     }
     assert set(expected) == set(VARIANTS)
     for variant, model in expected.items():
@@ -130,7 +132,7 @@ def test_tokenizer_candidates_go_to_the_variants_the_probe_can_read(tmp_path: Pa
     got = {v: train_config("wipe", v, tmp_path / "d.zarr", tmp_path / v, load)
            .tokenizer_candidates for v in VARIANTS}
     assert got == {"rdp": 3, "dp": 1, "rdp-symmetric": 1, "rdp-force": 3, "rdp-absolute": 1,
-                   "rdp-small-latent": 3}
+                   "rdp-small-latent": 3, "rdp-small-latent-symmetric": 1}
     assert train_config("peel", "rdp", tmp_path / "d.zarr", tmp_path / "p", load
                         ).tokenizer_candidates == 1
     # a run folder made with other candidates is another training: its key says so
