@@ -23,7 +23,12 @@ TARGET_JITTER_P99_MS = 2.0
 STARTUP_TIMEOUT_S = 120.0
 
 
-def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> BenchResult:
+def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0,
+        max_force_n: float | None = 60.0) -> BenchResult:
+    """``max_force_n``: the policy's contact-force stop, serve's
+    ``policy_max_force_n`` (None: none). A stop ends the measurement early (the arm holds),
+    so a policy that presses harder than this measures few steps; the simulated rig has
+    nobody near it."""
     from tactar.policy import RDPPolicy
     from tactar.server import ServerThread, ServeSettings, build_rig
 
@@ -35,6 +40,7 @@ def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> 
         settings = ServeSettings(
             host="127.0.0.1", port=0, tls=False, token="bench-live-policy-token",
             sim=True, sim_cameras=False, task=task, policy=run_dir, record=False,
+            policy_max_force_n=max_force_n,
             calibration_dir=Path(tmp) / "calibration", config_dir=Path(tmp) / "config",
             log_level="error")
         with ServerThread(settings, rig=build_rig(settings)) as srv:
@@ -78,7 +84,8 @@ def run(checkpoint: Path, *, task: str | None = None, seconds: float = 20.0) -> 
         figures=figures, notes=notes,
         data={"task": task, "seconds": seconds, "startup_s": startup_s, "steps": steps,
               "plans": plans, "plan_ms": plan_ms, "jitter_p99_planning_ms": planning,
-              "jitter_p99_idle_ms": idle, "stopped": stopped, "realtime": realtime,
+              "jitter_p99_idle_ms": idle, "stopped": stopped, "max_force_n": max_force_n,
+              "realtime": realtime,
               "cpu_count": os.cpu_count()},
         reference_us=reference_us,
     )

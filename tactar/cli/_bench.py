@@ -75,6 +75,9 @@ def register(app: typer.Typer) -> None:
             str | None, typer.Option(help="simulated task (default: the policy's)")
         ] = None,
         seconds: Annotated[float, typer.Option(help="measured seconds")] = 20.0,
+        max_force: Annotated[float, typer.Option(
+            help="safety stop above this TCP contact force, N (0: none), as serve's "
+            "policy_max_force_n; a stop ends the measurement early")] = 60.0,
         as_json: JsonOpt = False,
     ) -> None:
         """`tactar serve --policy RUN`: the fast loop's jitter while the slow policy plans."""
@@ -83,7 +86,8 @@ def register(app: typer.Typer) -> None:
         from tactar.bench import print_result
         from tactar.bench.live_policy import run
 
-        print_result(run(Path(policy), task=task, seconds=seconds), as_json=as_json)
+        print_result(run(Path(policy), task=task, seconds=seconds, max_force_n=max_force or None),
+                     as_json=as_json)
 
     @bench.command("feedback")
     def feedback(

@@ -247,7 +247,10 @@ def test_a_failing_policy_holds_says_why_and_the_operator_can_take_over(
 def test_bench_live_policy_measures_the_fast_loop(trained) -> None:
     from tactar.bench.live_policy import run
 
-    result = run(trained.checkpoint.parent, task="wipe", seconds=5.0)
+    # the tiny policy may press the vase past 60 N (CI: 121.8 N after 19 steps), which stops
+    # it and ends the measurement: this measures the loop, not the policy, so no force stop
+    result = run(trained.checkpoint.parent, task="wipe", seconds=5.0, max_force_n=None)
+    assert not result.data["stopped"], result.data["stopped"]
     assert [f.unit for f in result.figures] == ["ms", "ms"]
     # the 5 s are counted from the first fast step, however long the planner took to start
     assert 0 < result.data["startup_s"] < 120
