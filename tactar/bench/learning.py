@@ -75,11 +75,16 @@ class LearningLoad:
             them the data shows the expert following the object when it moves in contact.
         push_m: DART-style pushes of the expert's targets (``tactar record --push``).
         push_in_contact: "any", "across" or "along" (``tactar record --push-in-contact``).
+        placement: "random" (each demonstration's objects placed from its seed) or
+            "stratified" (the demonstrations cover the placement ranges evenly:
+            ``tactar record --placement stratified``); the evaluation seeds are random.
         seeds: evaluation episodes per variant and variation (seeds 1000 ...).
         variants: keys of :data:`VARIANTS`.
         variations: the test-time perturbations.
         tokenizer_epochs / diffusion_epochs / batch_size / unet_dims: training.
         cameras: record and use the wrist camera.
+        tcp_obs: the observed TCP poses of every training, as ``tactar train --tcp-obs``:
+            "relative" (to the last observation), "world", or "auto" (relative with cameras).
         anchors: per task, the tracked object its relative actions are anchored at
             (``tactar train --anchor``) instead of the TCP, e.g. ``{"wipe": "vase"}``.
         train_seed: seeds every training (another seed gives another training of the same
@@ -96,6 +101,7 @@ class LearningLoad:
     demo_variations: tuple[str, ...] = ("none",)
     push_m: float = 0.008
     push_in_contact: str = "any"
+    placement: str = "random"
     seeds: int = 10
     variants: tuple[str, ...] = tuple(VARIANTS)
     variations: tuple[str, ...] = VARIATION_NAMES
@@ -105,6 +111,7 @@ class LearningLoad:
     unet_dims: tuple[int, ...] = (64, 128)
     horizon: int = 32
     cameras: bool = False
+    tcp_obs: str = "auto"
     anchors: dict[str, str] = field(default_factory=dict)
     train_seed: int = 0
     tokenizer_candidates: int = 1
@@ -128,7 +135,13 @@ def _claim(folder: Path, key: dict[str, Any]) -> None:
     key = json.loads(json.dumps(key))  # tuples -> lists, as read back
     if path.is_file():
         old = json.loads(path.read_text())
-        changed = [f"{k} {old.get(k)!r} -> {v!r}" for k, v in key.items() if old.get(k) != v]
+
+        def shown(d: dict[str, Any], k: str) -> str:
+            return repr(d[k]) if k in d else "(default)"
+
+        # both ways: a key only one of them has (a non-default setting) differs too
+        changed = [f"{k} {shown(old, k)} -> {shown(key, k)}" for k in (*key, *old.keys() - key)
+                   if old.get(k) != key.get(k)]
         if changed:
             raise ConfigError(
                 f"{folder} holds the work of another load ({'; '.join(changed)}): give a "
@@ -141,7 +154,8 @@ def _claim(folder: Path, key: dict[str, Any]) -> None:
 def _recording_key(load: LearningLoad) -> dict[str, Any]:
     return {"demos": load.demos, "demo_variations": load.demo_variations,
             "push_m": load.push_m, "push_in_contact": load.push_in_contact,
-            "cameras": load.cameras}
+            "cameras": load.cameras,
+            **({"placement": load.placement} if load.placement != "random" else {})}
 
 
 def _training_key(task: str, variant: str, load: LearningLoad) -> dict[str, Any]:
@@ -149,6 +163,7 @@ def _training_key(task: str, variant: str, load: LearningLoad) -> dict[str, Any]
             "diffusion_epochs": load.diffusion_epochs, "batch_size": load.batch_size,
             "unet_dims": load.unet_dims, "horizon": load.horizon,
             "anchor": load.anchors.get(task), "train_seed": load.train_seed,
+            **({"tcp_obs": load.tcp_obs} if load.tcp_obs != "auto" else {}),
             **({"tokenizer_candidates": candidates}
                if (candidates := _candidates(task, variant, load)) > 1 else {})}
 
@@ -163,16 +178,20 @@ def _candidates(task: str, variant: str, load: LearningLoad) -> int:
 
 def _demos(task: str, load: LearningLoad, folder: Path) -> Path:
     from tactar.record import SimRecordConfig, record_sim_episodes
+    from tactar.sim.tasks import TASKS, stratified_placements
 
     _claim(folder, _recording_key(load))
     rec = folder / "demos"
     done = len(list(rec.glob("*.mcap"))) if rec.is_dir() else 0
+    design = (stratified_placements(load.demos, len(TASKS[task].placement_ranges))
+              if load.placement == "stratified" else None)  # as tactar record --seed 0 does
     for seed in range(done, load.demos):  # one call per seed: each has its own variation
         record_sim_episodes(SimRecordConfig(
             task=task, episodes=1, seed=seed, out_dir=rec,
             variation=load.demo_variations[seed % len(load.demo_variations)],
             cameras=load.cameras, tactile_images=False, push_m=load.push_m,
-            push_in_contact=load.push_in_contact))
+            push_in_contact=load.push_in_contact,
+            placements=None if design is None else (tuple(map(float, design[seed])),)))
     return rec
 
 
@@ -200,7 +219,7 @@ def train_config(task: str, variant: str, data: Path, run: Path, load: LearningL
                  ) -> TrainConfig:
     """The training of ``variant`` (a key of :data:`VARIANTS`): what ``tactar train`` gets
     from the same options."""
-    from tactar.policy import ModelConfig, TrainConfig, WindowSpec
+    from tactar.policy import TCP_OBS, ModelConfig, TrainConfig, WindowSpec
 
     v = VARIANTS[variant]
     relative = v.get("relative", True)
@@ -208,6 +227,7 @@ def train_config(task: str, variant: str, data: Path, run: Path, load: LearningL
     return TrainConfig(
         dataset=data, out_dir=run, feedback=v.get("feedback", "auto"), cameras=load.cameras,
         window=WindowSpec(horizon=load.horizon, relative=relative,
+                          relative_obs=TCP_OBS[load.tcp_obs],
                           anchor=load.anchors.get(task) if relative else None),
         model=ModelConfig(down_dims=load.unet_dims, **model),
         tokenizer_epochs=load.tokenizer_epochs, diffusion_epochs=load.diffusion_epochs,
@@ -235,6 +255,8 @@ def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, 
               load: LearningLoad) -> str:
     how = [f"recorded in turn under {', '.join(load.demo_variations)}"
            ] if load.demo_variations != ("none",) else []
+    if load.placement == "stratified":
+        how.append("their objects placed to cover the placement ranges evenly")
     if load.push_m:
         how.append(f"pushed by up to {load.push_m * 1000:g} mm"
                    + {"across": ", only across the tool in contact",
@@ -245,6 +267,8 @@ def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, 
              f"{load.tokenizer_epochs} + {load.diffusion_epochs} epochs, "
              f"U-Net {','.join(map(str, load.unet_dims))}, "
              f"{'with' if load.cameras else 'without'} the wrist camera"
+             + {"relative": ", the TCP poses observed relative to the last one",
+                "world": ", the TCP poses observed in the world frame"}.get(load.tcp_obs, "")
              + "".join(f"; {t}'s relative actions anchored at the {o}"
                        for t, o in load.anchors.items() if t in load.tasks)
              + (f"; training seed {load.train_seed}" if load.train_seed else "") + ".", ""]
@@ -292,6 +316,10 @@ def run(load: LearningLoad | None = None) -> BenchResult:
     unknown = [v for v in load.variants if v not in VARIANTS]
     if unknown:
         raise ConfigError(f"unknown variant(s) {unknown}; use {', '.join(VARIANTS)}")
+    if load.tcp_obs not in ("auto", "relative", "world"):  # tactar.policy.TCP_OBS (torch)
+        raise ConfigError(f"unknown --tcp-obs {load.tcp_obs!r}; use auto, relative or world")
+    if load.placement not in ("random", "stratified"):
+        raise ConfigError(f"--placement must be random or stratified, got {load.placement!r}")
     odd = [v for v in (*load.variations, *load.demo_variations) if v not in VARIATION_NAMES]
     if odd or not load.demo_variations:
         raise ConfigError(f"unknown or no variation(s) {odd}; use {', '.join(VARIATION_NAMES)}")

@@ -122,6 +122,10 @@ def register(app: typer.Typer) -> None:
         push_in_contact: Annotated[str, typer.Option(
             help="any; across: no push along the pressing tool's axis; along: in contact, "
                  "pushes only along it")] = "any",
+        placement: Annotated[str, typer.Option(
+            help="random: each demonstration's objects placed from its seed; stratified: "
+                 "the demonstrations cover the placement ranges evenly (tactar record "
+                 "--placement)")] = "random",
         seeds: Annotated[int, typer.Option(help="evaluation seeds per table cell")] = 10,
         variants: Annotated[str, typer.Option(
             help="of rdp,dp,rdp-symmetric,rdp-force,rdp-absolute,rdp-small-latent,"
@@ -133,6 +137,9 @@ def register(app: typer.Typer) -> None:
         diffusion_epochs: Annotated[int, typer.Option(help="stage 2 epochs")] = 200,
         unet_dims: Annotated[str, typer.Option(help="U-Net widths")] = "64,128",
         cameras: Annotated[bool, typer.Option("--cameras/--no-cameras")] = False,
+        tcp_obs: Annotated[str, typer.Option(
+            help="every training's observed TCP poses (tactar train --tcp-obs): relative, "
+                 "world or auto")] = "auto",
         anchors: Annotated[str, typer.Option(
             "--anchors", help="task=object pairs: relative actions anchored at a tracked "
             "object instead of the TCP ('' for none)")] = "",
@@ -163,10 +170,10 @@ def register(app: typer.Typer) -> None:
         load = LearningLoad(
             tasks=split(tasks), out=Path(out), demos=demos, push_m=push, seeds=seeds,
             demo_variations=split(demo_variations),
-            push_in_contact=push_in_contact,
+            push_in_contact=push_in_contact, placement=placement,
             variants=split(variants), variations=split(variations),
             tokenizer_epochs=tokenizer_epochs, diffusion_epochs=diffusion_epochs,
-            unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras,
+            unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras, tcp_obs=tcp_obs,
             anchors={t.strip(): o.strip() for t, _, o in pairs}, train_seed=train_seed,
             tokenizer_candidates=tokenizer_candidates, device=device)
         print_result(run(load), as_json=as_json)

@@ -54,6 +54,10 @@ def register(app: typer.Typer) -> None:
         anchor: Annotated[str | None, typer.Option(
             help="relative actions in the frame of this tracked object (its <name>_object_pose, "
                  "e.g. vase) instead of the TCP's")] = None,
+        tcp_obs: Annotated[str, typer.Option(
+            help="the observed TCP poses: relative (to the last observation: where the arm "
+                 "is must come from the images or the tracked objects' poses, which are in "
+                 "the TCP frame), world, or auto (relative with cameras)")] = "auto",
         tokenizer_epochs: Annotated[int, typer.Option(help="stage 1 epochs")] = 100,
         diffusion_epochs: Annotated[int, typer.Option(help="stage 2 epochs")] = 200,
         batch_size: Annotated[int, typer.Option(help="windows per batch")] = 64,
@@ -86,14 +90,18 @@ def register(app: typer.Typer) -> None:
         Writes RUN/policy.pt, RUN/training.json (figures) and RUN/training.png (curves).
         """
         from tactar.errors import ConfigError
-        from tactar.policy import ModelConfig, TrainConfig, WindowSpec, train_rdp
+        from tactar.policy import TCP_OBS, ModelConfig, TrainConfig, WindowSpec, train_rdp
 
         if trajectory not in ("relative", "absolute"):
             raise ConfigError(f"unknown trajectory {trajectory!r}; use relative or absolute")
+        if tcp_obs not in TCP_OBS:
+            raise ConfigError(f"unknown --tcp-obs {tcp_obs!r}; use {', '.join(TCP_OBS)}")
+        relative_obs = TCP_OBS[tcp_obs]
         cfg = TrainConfig(
             dataset=dataset, out_dir=out or _default_run_dir(), feedback=feedback,
             cameras=cameras, objects=objects,
-            window=WindowSpec(horizon=horizon, relative=trajectory == "relative", anchor=anchor),
+            window=WindowSpec(horizon=horizon, relative=trajectory == "relative",
+                              relative_obs=relative_obs, anchor=anchor),
             model=ModelConfig(latent_dim=latent_dim, downsample=downsample,
                               down_dims=_dims(unet_dims), policy=policy, tokenizer=tokenizer),
             tokenizer_epochs=tokenizer_epochs,

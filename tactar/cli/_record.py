@@ -94,6 +94,10 @@ def register(app: typer.Typer) -> None:
             help="any; across: while the tool presses on something, no push along its "
                  "axis (into or off the surface); along: in contact, pushes only along it"),
         ] = "any",
+        placement: Annotated[str, typer.Option(
+            help="random: each episode's objects placed from its seed; stratified: the "
+                 "episodes cover the task's placement ranges evenly (a Latin hypercube: one "
+                 "episode in each 1/N of every range)")] = "random",
         as_json: JsonOpt = False,
     ) -> None:
         """Record scripted demonstrations in the simulator (headless).
@@ -105,7 +109,12 @@ def register(app: typer.Typer) -> None:
                 "live recording runs inside `tactar serve` (A starts/stops, B discards); "
                 "use `tactar record --sim --task wipe --scripted` for simulated demonstrations"
             )
+        if placement not in ("random", "stratified"):
+            raise ConfigError(f"--placement must be random or stratified, got {placement!r}")
         if through_server:
+            if placement != "random":
+                raise ConfigError("--placement stratified places the simulated objects itself; "
+                                  "--through-server's task places them from --seed")
             if not scripted:
                 raise ConfigError("--through-server needs the scripted expert (--scripted)")
             if push:
@@ -115,6 +124,16 @@ def register(app: typer.Typer) -> None:
                                    as_json)
             return
         from tactar.record import SimRecordConfig, record_sim_episodes
+
+        placements = None
+        if placement == "stratified":
+            from tactar.sim.tasks import TASKS, stratified_placements
+
+            if task not in TASKS:
+                raise ConfigError(f"unknown task {task!r}; use one of {', '.join(TASKS)}")
+            design = stratified_placements(max(episodes, 1), len(TASKS[task].placement_ranges),
+                                           seed)
+            placements = tuple(tuple(float(v) for v in row) for row in design)
 
         def done(info) -> None:
             if not as_json:
@@ -136,6 +155,7 @@ def register(app: typer.Typer) -> None:
                 tactile_images=tactile_images,
                 push_m=push,
                 push_in_contact=push_in_contact,
+                placements=placements,
             ),
             on_episode=done,
         )

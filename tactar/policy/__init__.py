@@ -7,7 +7,14 @@ Train on a zarr export (``tactar train DATA.zarr``), run it back in the simulato
 :class:`PolicyRunner`.
 """
 
-from tactar.policy._data import FeatureSpec, Normalizer, WindowSpec, to_absolute, to_relative
+from tactar.policy._data import (
+    TCP_OBS,
+    FeatureSpec,
+    Normalizer,
+    WindowSpec,
+    to_absolute,
+    to_relative,
+)
 from tactar.policy._planner import PlannerError, PlannerProcess, PlanResult
 from tactar.policy._policy import (
     CHECKPOINT_FORMAT,
@@ -28,6 +35,7 @@ from tactar.policy._train import TrainConfig, TrainResult, choose_tokenizer, tra
 
 __all__ = [
     "CHECKPOINT_FORMAT",
+    "TCP_OBS",
     "EvalConfig",
     "EvalResult",
     "FeatureSpec",

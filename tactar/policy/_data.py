@@ -283,6 +283,10 @@ class Windows:
         return len(self.actions)
 
 
+TCP_OBS: dict[str, bool | None] = {"auto": None, "relative": True, "world": False}
+"""The names of :attr:`WindowSpec.relative_obs` (``tactar train --tcp-obs``)."""
+
+
 @dataclass(frozen=True)
 class WindowSpec:
     """How windows are cut: ``obs_steps`` observations ``obs_stride`` apart, ``horizon`` actions.

@@ -54,6 +54,9 @@ class SimRecordConfig:
             is turned onto the tool's axis: the force changes that the arm's own motion did
             not cause, and the expert's answer to them, are what a fast policy fed the force
             can learn to react from).
+        placements: the start placement of each episode (one row per episode: unit
+            coordinates of the task's ``placement_ranges``, e.g. from
+            :func:`tactar.sim.tasks.stratified_placements`); None: each drawn from its seed.
     """
 
     task: str = "wipe"
@@ -73,6 +76,7 @@ class SimRecordConfig:
     push_m: float = 0.0
     push_every_s: float = 1.5
     push_in_contact: str = "any"
+    placements: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.push_m <= 0.03):
@@ -86,6 +90,9 @@ class SimRecordConfig:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
         if self.seconds is not None and not (np.isfinite(self.seconds) and self.seconds > 0):
             raise ConfigError(f"--seconds must be a positive number, got {self.seconds}")
+        if self.placements is not None and len(self.placements) != self.episodes:
+            raise ConfigError(f"{len(self.placements)} placements for {self.episodes} "
+                              "episodes: give one per episode")
 
 
 def _clock_of(robot: Any) -> Callable[[], int]:
@@ -112,6 +119,7 @@ def record_sim_episodes(
             cameras=config.cameras,
             camera_size=config.camera_size,
             camera_fps=config.camera_fps,
+            **({} if config.placements is None else {"placement": config.placements[k]}),
         ) as ep:
             task, robot = ep.task, ep.robot
             with sim_recorder(ep, config.out_dir, config.task) as rec:
@@ -123,6 +131,9 @@ def record_sim_episodes(
                         "seed": seed,
                         "push_m": config.push_m,
                         "push_in_contact": config.push_in_contact,
+                        # where the objects started (the task's placement_ranges' units)
+                        "placement": [round(float(v), 6) for v in task.placement],
+                        "placement_from": "seed" if config.placements is None else "given",
                         "robot": {"arms": list(robot.arm_names)},
                     }
                 )

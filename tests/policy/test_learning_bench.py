@@ -21,7 +21,7 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
             "--demos", "2", "--seeds", "1", "--variants", "rdp,dp",
             "--variations", "none,after-contact", "--tokenizer-epochs", "1",
             "--diffusion-epochs", "1", "--unet-dims", "16,32", "--push-in-contact", "across",
-            "--demo-variations", "none,after-contact",
+            "--demo-variations", "none,after-contact", "--placement", "stratified",
             "--anchors", "peel=cucumber,wipe=vase", "--json"]
     p = subprocess.run(args, capture_output=True, text=True, timeout=500)
     assert p.returncode == 0, p.stdout + p.stderr
@@ -45,6 +45,11 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
     demos = [load_episode(f, images=False).metadata
              for f in sorted((out / "peel" / "demos").glob("*.mcap"))]
     assert all(m["push_in_contact"] == "across" for m in demos)
+    # stratified: the two cucumbers in opposite halves of every placement range
+    assert all(m["placement_from"] == "given" for m in demos)
+    yaws = sorted(m["placement"][3] for m in demos)
+    assert yaws[0] < 0 < yaws[1]
+    assert "their objects placed to cover the placement ranges evenly" in table
     assert {m["seed"]: m["variation"] for m in demos} == {0: "none", 1: "after-contact"}
     assert "recorded in turn under none, after-contact" in table
     assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
@@ -69,6 +74,10 @@ def test_learning_benchmark_writes_the_tables_and_reuses_its_work(tmp_path: Path
     longer = subprocess.run(with_option("--diffusion-epochs", "2"), capture_output=True,
                             text=True, timeout=60)
     assert longer.returncode != 0 and "diffusion_epochs 1 -> 2" in longer.stderr, longer.stderr
+    unstratified = subprocess.run(with_option("--placement", "random"), capture_output=True,
+                                  text=True, timeout=60)
+    assert unstratified.returncode != 0, unstratified.stderr
+    assert "placement 'stratified' -> (default)" in unstratified.stderr
     reseeded = subprocess.run([*args, "--train-seed", "1"], capture_output=True, text=True,
                               timeout=60)
     assert reseeded.returncode != 0 and "train_seed 0 -> 1" in reseeded.stderr, reseeded.stderr
@@ -119,6 +128,11 @@ def test_each_variant_changes_only_its_own_setting_of_the_training(tmp_path: Pat
         assert c.model == model, variant
         assert c.feedback == ("force" if variant == "rdp-force" else "auto"), variant
         assert c.window.relative == (variant != "rdp-absolute"), variant
+        assert c.window.relative_obs is None, variant  # as the cameras decide
+        # --tcp-obs reaches every variant alike (DP sees what RDP sees), and is in its key
+        relative = train_config("wipe", variant, tmp_path / "data.zarr", tmp_path / variant,
+                                replace(load, tcp_obs="relative"))
+        assert relative.window.relative_obs is True and relative.model == model, variant
         assert c.out_dir == tmp_path / variant
         assert c.tokenizer_candidates == 1, variant
 
@@ -138,3 +152,5 @@ def test_tokenizer_candidates_go_to_the_variants_the_probe_can_read(tmp_path: Pa
     # a run folder made with other candidates is another training: its key says so
     assert _training_key("wipe", "rdp", load)["tokenizer_candidates"] == 3
     assert "tokenizer_candidates" not in _training_key("wipe", "rdp", LearningLoad())
+    assert _training_key("wipe", "dp", LearningLoad(tcp_obs="world"))["tcp_obs"] == "world"
+    assert "tcp_obs" not in _training_key("wipe", "dp", LearningLoad())

@@ -287,12 +287,15 @@ def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     out = subprocess.run(
         [*tactar_command(), "train", str(wipe_zarr), "--out", str(run), "--tokenizer-epochs", "2",
-         "--diffusion-epochs", "2", "--horizon", "16", "--json"],
+         "--diffusion-epochs", "2", "--horizon", "16", "--tcp-obs", "relative", "--json"],
         capture_output=True, text=True, timeout=300, check=False,
     )
     assert out.returncode == 0, out.stderr
     summary = json.loads(out.stdout.strip().splitlines()[-1])
     assert summary["tokenizer_steps"] > 0 and Path(summary["checkpoint"]).is_file()
+    # the observed TCP poses relative to the last one: where the arm is comes from the
+    # tracked objects' poses in its TCP frame (the eval below runs it in the simulator)
+    assert RDPPolicy.load(run).meta.window.relative_obs is True
     assert "stage 2/2" in out.stderr  # progress bars with rate and ETA go to stderr
     ev = subprocess.run(
         [*tactar_command(), "eval", str(run), "--episodes", "1", "--seconds", "1.5",
@@ -446,6 +449,8 @@ def test_bad_training_input_is_one_line_before_any_training(wipe_zarr: Path,
          "unknown tokenizer"),
         (["train", str(wipe_zarr), "--out", str(tmp_path / "d"), "--trajectory", "curvy"],
          "unknown trajectory"),
+        (["train", str(wipe_zarr), "--out", str(tmp_path / "e"), "--tcp-obs", "sideways"],
+         "unknown --tcp-obs 'sideways'"),
     ):
         p = subprocess.run([*tactar_command(), *args], capture_output=True, text=True,
                            timeout=120)

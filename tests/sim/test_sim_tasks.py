@@ -11,7 +11,7 @@ import pytest
 from tactar.errors import ConfigError
 from tactar.geometry import Transform
 from tactar.sim import SimRunConfig, run_sim
-from tactar.sim.tasks import make_task
+from tactar.sim.tasks import TASKS, make_task, stratified_placements
 
 FAST = {"cameras": False, "tactile": False}
 
@@ -69,6 +69,59 @@ def test_bad_task_options_say_what_is_allowed() -> None:
         make_task("wipe", variation="sometimes")
     with pytest.raises(ConfigError, match="soft or hard"):
         make_task("lift", cup="glass")
+
+
+def test_stratified_placements_put_one_in_every_stratum_of_every_range() -> None:
+    u = stratified_placements(20, 4, seed=3)
+    assert u.shape == (20, 4) and np.all((u >= 0) & (u < 1))
+    for column in u.T:  # a Latin hypercube: each twentieth of each range holds one
+        assert sorted(np.floor(column * 20).astype(int).tolist()) == list(range(20))
+    np.testing.assert_array_equal(u, stratified_placements(20, 4, seed=3))
+    assert not np.array_equal(u, stratified_placements(20, 4, seed=4))
+    with pytest.raises(ConfigError, match="n >= 1"):
+        stratified_placements(0, 4)
+
+
+@pytest.mark.parametrize(("task", "body"), [("wipe", "vase"), ("peel", "cucumber"),
+                                            ("lift", "cup")])
+def test_a_given_placement_places_the_object_and_keeps_the_seeds_perturbation(
+        task: str, body: str) -> None:
+    from tactar.sim import open_episode
+
+    ranges = np.array(TASKS[task].placement_ranges)
+    corner = np.arange(len(ranges)) % 2  # low, high, low, high
+    seeded = make_task(task, seed=7, variation="after-contact")
+    with open_episode(task, variation="after-contact", seed=7, placement=corner.tolist(),
+                      tactile=False, cameras=False) as ep:
+        placed = ep.task
+        expected = np.where(corner == 1, ranges[:, 1], ranges[:, 0])
+        np.testing.assert_allclose(placed.placement, expected)
+        assert not np.allclose(seeded.placement, expected)
+        # where the scene put the object: the seed's placement moved by the difference
+        T_seeded = _started_at(task, body, seeded)
+        ep.robot.step()  # one control tick: the scene's poses computed
+        T = ep.task.object_poses()[body]
+        shift = (expected - seeded.placement)[:3]
+        np.testing.assert_allclose(T.position[:len(shift)] - T_seeded.position[:len(shift)],
+                                   shift, atol=1e-6)
+        if len(ranges) == 4:  # the yaw
+            yaw = 2 * np.arctan2(T.quat_wxyz[3], T.quat_wxyz[0])
+            assert abs(yaw - expected[3]) < 1e-6
+        # the draws after the placement (the perturbation's) are the seed's
+        assert placed.rng.random() == seeded.rng.random()
+    for wrong in ([0.5], [0.5, 0.5, 0.5, 1.5] if len(ranges) == 4 else [0.5, -0.1]):
+        with pytest.raises(ConfigError, match="unit coordinates in"):
+            make_task(task, placement=wrong)
+
+
+def _started_at(task: str, body: str, seeded: Any) -> Transform:
+    from tactar.sim import open_episode
+
+    with open_episode(task, variation=seeded.variation, seed=seeded.seed, tactile=False,
+                      cameras=False) as ep:
+        np.testing.assert_array_equal(ep.task.placement, seeded.placement)
+        ep.robot.step()
+        return ep.task.object_poses()[body]
 
 
 def test_the_wipe_sponge_gives_and_the_arm_feels_its_force() -> None:

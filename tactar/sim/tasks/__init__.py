@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from tactar.errors import ConfigError
-from tactar.sim.tasks._base import EXPERT_HZ, VARIATIONS, SimTask
+from tactar.sim.tasks._base import EXPERT_HZ, VARIATIONS, SimTask, stratified_placements
 from tactar.sim.tasks.lift import LiftTask
 from tactar.sim.tasks.peel import PeelTask
 from tactar.sim.tasks.wipe import WipeTask
@@ -32,4 +32,5 @@ __all__ = [
     "SimTask",
     "WipeTask",
     "make_task",
+    "stratified_placements",
 ]

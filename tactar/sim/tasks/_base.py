@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
@@ -116,6 +116,21 @@ class Holder:
         )
 
 
+def stratified_placements(n: int, dims: int, seed: int = 0) -> Array:
+    """``n`` start placements for ``dims`` placement dimensions as unit coordinates
+    (``SimTask(placement=row)``), a Latin hypercube: each dimension's range is cut into
+    ``n`` equal strata and every stratum holds exactly one placement (where in it: random).
+
+    Demonstrations drawn at random leave parts of the range bare (20 random wipe vases put
+    2 of 20 above +0.1 rad of yaw, where a uniform cover puts 3-4); a lab places the
+    objects of its demonstrations to cover the workspace, which is what this does."""
+    if n < 1 or dims < 0:
+        raise ConfigError(f"stratified placements need n >= 1 and dims >= 0, got {n}, {dims}")
+    rng = np.random.default_rng([seed, 0x9A5E])
+    strata = np.stack([rng.permutation(n) for _ in range(dims)], axis=1).reshape(n, dims)
+    return (strata + rng.uniform(size=(n, dims))) / n
+
+
 def random_offset(rng: np.random.Generator, *, min_m: float, max_m: float, axes: Array) -> Array:
     """A random displacement with length in [min_m, max_m] in the span of ``axes`` (k, 3)."""
     axes = np.atleast_2d(axes)
@@ -131,6 +146,9 @@ class SimTask(abc.ABC):
         variation: "none", "before-contact" or "after-contact" (the holder moves the object
             by a random offset at a random time before / after the tool's first contact).
         seed: seeds the initial object pose and the perturbation.
+        placement: where in :attr:`placement_ranges` the objects start, as one unit
+            coordinate in [0, 1] per range (:func:`stratified_placements`); None: drawn from
+            ``seed``. The perturbation is the seed's either way.
     """
 
     name: ClassVar[str]
@@ -139,8 +157,12 @@ class SimTask(abc.ABC):
     objects: ClassVar[tuple[str, ...]] = ()
     """The bodies whose poses a tracker on a real rig (motion capture, fiducials) would
     give: recorded as ``/object/<name>/pose``, exported as ``<name>_object_pose``."""
+    placement_ranges: ClassVar[tuple[tuple[float, float], ...]] = ()
+    """(low, high) of each start-placement dimension, in the task's units (m, rad): what
+    :attr:`placement` is drawn from."""
 
-    def __init__(self, *, variation: str = "none", seed: int = 0) -> None:
+    def __init__(self, *, variation: str = "none", seed: int = 0,
+                 placement: Sequence[float] | None = None) -> None:
         if variation not in VARIATIONS:
             raise ConfigError(
                 f"unknown variation {variation!r}; use one of {', '.join(VARIATIONS)}"
@@ -148,10 +170,22 @@ class SimTask(abc.ABC):
         self.variation = variation
         self.seed = seed
         self.rng = np.random.default_rng(seed)
+        low, high = (np.array([r[i] for r in self.placement_ranges]) for i in (0, 1))
+        drawn = self.rng.uniform(low, high)  # drawn either way: the same perturbation after it
+        self.placement: Array = drawn if placement is None else low + (high - low) * (
+            self._unit(placement))
         self.robot: SimRobot | None = None
         self.max_contact_force_n = 0.0
         self.first_contact_s: float | None = None
         self.perturbed_at_s: float | None = None
+
+    def _unit(self, placement: Sequence[float]) -> Array:
+        u = np.asarray(placement, dtype=float)
+        if u.shape != (len(self.placement_ranges),) or not np.all((u >= 0) & (u <= 1)):
+            raise ConfigError(
+                f"{self.name}: a placement is {len(self.placement_ranges)} unit coordinates in "
+                f"[0, 1], got {list(np.atleast_1d(u))}")
+        return u
 
     @abc.abstractmethod
     def scene(self) -> SceneSpec:
@@ -217,14 +251,14 @@ class Commander:
         *,
         speed_m_s: float = 0.15,
         tol_m: float = 0.003,
-        settle_s: float = 1.5,
+        settle_s: float = 0.0,
     ) -> Iterator[None]:
         """Straight-line moves of each arm's target to ``targets`` (all arms in step), then
         up to ``settle_s`` of waiting until every TCP is within ``tol_m`` of its target.
 
         A wait ended by a timer is a phase a policy cannot see (the arm stands still for a
-        varying time, longest when a DART push holds it off the target): moves that the
-        next one continues from should not settle (``settle_s=0``)."""
+        varying time, longest when a DART push holds it off the target): so none by
+        default; only a move that nothing follows (an episode's last) may settle."""
         start = {a: self.cmd[a] for a in targets}
         dist = max(
             float(np.linalg.norm(T.position - start[a].position)) for a, T in targets.items()

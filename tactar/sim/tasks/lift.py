@@ -16,7 +16,7 @@ before the handles touch it (a hand nudging it); "after-contact" tugs the clampe
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -65,16 +65,20 @@ class LiftTask(SimTask):
     objects: ClassVar[tuple[str, ...]] = ("cup",)
     arms = BIMANUAL
     default_seconds: ClassVar[float] = 12.0
+    placement_ranges: ClassVar[tuple[tuple[float, float], ...]] = (
+        (-0.01, 0.01), (-0.01, 0.01))
+    """The cup's offset from ``CUP_POS`` on the table (x, y; m)."""
 
     def __init__(
-        self, *, variation: str = "none", seed: int = 0, cup: Literal["soft", "hard"] = "soft"
+        self, *, variation: str = "none", seed: int = 0, cup: Literal["soft", "hard"] = "soft",
+        placement: Sequence[float] | None = None,
     ) -> None:
-        super().__init__(variation=variation, seed=seed)
+        super().__init__(variation=variation, seed=seed, placement=placement)
         if cup not in SQUEEZE_N:
             raise ConfigError(f"unknown cup {cup!r}; use soft or hard")
         self.cup = cup
         self.squeeze_n = SQUEEZE_N[cup]
-        self.cup_start = CUP_POS + np.array([*self.rng.uniform(-0.01, 0.01, 2), 0.0])
+        self.cup_start = CUP_POS + np.array([*self.placement, 0.0])
         self.max_clamp_n = 0.0
         self._clamp_f = 0.0
         self.lifted = False
@@ -229,7 +233,7 @@ class LiftTask(SimTask):
         up = {
             a: pose((CUP_POS[0], s * HANDLE_Y_M, TCP_Z_M + 0.02), R_LIFT) for a, s in SIDES.items()
         }
-        yield from cmd.move_to(up, speed_m_s=0.1, settle_s=0.0)  # no timed waits
+        yield from cmd.move_to(up, speed_m_s=0.1)  # no timed waits
         cup = self.cup_pos
         near = {
             a: pose(
@@ -242,7 +246,7 @@ class LiftTask(SimTask):
             )
             for a, s in SIDES.items()
         }
-        yield from cmd.move_to(near, speed_m_s=0.1, settle_s=0.0)
+        yield from cmd.move_to(near, speed_m_s=0.1)
         yield from self._clamp_and_lift(cmd, robot)
 
     def _clamp_and_lift(self, cmd: Commander, robot: SimRobot) -> Iterator[None]:

@@ -10,7 +10,7 @@ normalised by the demonstrations' average fraction (``DEMO_FRACTION``), clipped 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -51,12 +51,16 @@ class PeelTask(SimTask):
     name: ClassVar[str] = "peel"
     objects: ClassVar[tuple[str, ...]] = ("peeler", "cucumber")
     default_seconds: ClassVar[float] = 12.0
+    placement_ranges: ClassVar[tuple[tuple[float, float], ...]] = (
+        (-0.015, 0.015), (-0.015, 0.015), (-0.015, 0.015), (-0.15, 0.15))
+    """The cucumber's offset from ``CUCUMBER_POS`` (x, y, z; m) and its yaw (rad)."""
 
-    def __init__(self, *, variation: str = "none", seed: int = 0) -> None:
-        super().__init__(variation=variation, seed=seed)
+    def __init__(self, *, variation: str = "none", seed: int = 0,
+                 placement: Sequence[float] | None = None) -> None:
+        super().__init__(variation=variation, seed=seed, placement=placement)
         self.peeled = np.zeros(N_BINS, dtype=bool)
-        self.cucumber_pos = CUCUMBER_POS + self.rng.uniform(-0.015, 0.015, 3)
-        self.cucumber_yaw = float(self.rng.uniform(-0.15, 0.15))
+        self.cucumber_pos = CUCUMBER_POS + self.placement[:3]
+        self.cucumber_yaw = float(self.placement[3])
 
     def scene(self) -> SceneSpec:
         peeler = (
@@ -154,11 +158,10 @@ class PeelTask(SimTask):
         # no waits between the moves: every phase shows in the arm's motion (see move_to; a
         # settle that times out 3-4 mm off the waypoint stood 3 of 20 demonstrations still
         # for 1.3 s, and policies then hovered over the cucumber for the whole episode)
-        yield from cmd.move_to(
-            {"main": pose(TOOL_START + np.array([0.0, 0.0, 0.06]))}, speed_m_s=0.2, settle_s=0.0
-        )
+        yield from cmd.move_to({"main": pose(TOOL_START + np.array([0.0, 0.0, 0.06]))},
+                               speed_m_s=0.2)
         s0 = -CUCUMBER_HALF_M - 0.012
-        yield from cmd.move_to({"main": self.stroke_pose(s0, 0.04)}, speed_m_s=0.2, settle_s=0.0)
+        yield from cmd.move_to({"main": self.stroke_pose(s0, 0.04)}, speed_m_s=0.2)
         yield from self._stroke(cmd, robot, s0, CUCUMBER_HALF_M + 0.015)
 
     def _stroke(self, cmd: Commander, robot: SimRobot, s0: float, s1: float) -> Iterator[None]:
@@ -181,4 +184,4 @@ class PeelTask(SimTask):
             standoff = float(np.clip(standoff, -0.03, 0.05))
             cmd.send("main", self.stroke_pose(s, standoff))
             yield
-        yield from cmd.move_to({"main": self.stroke_pose(s, 0.05)}, speed_m_s=0.1)
+        yield from cmd.move_to({"main": self.stroke_pose(s, 0.05)}, speed_m_s=0.1, settle_s=1.5)

@@ -12,7 +12,7 @@ the demonstration level (<= 5 % of the marks) -> 1, minor residue (< 1/3) -> 0.5
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -67,13 +67,17 @@ class WipeTask(SimTask):
     name: ClassVar[str] = "wipe"
     objects: ClassVar[tuple[str, ...]] = ("eraser", "vase")
     default_seconds: ClassVar[float] = 9.0
+    placement_ranges: ClassVar[tuple[tuple[float, float], ...]] = (
+        (-0.015, 0.015), (-0.015, 0.015), (-0.015, 0.015), (-0.15, 0.15))
+    """The vase's offset from ``VASE_POS`` (x, y, z; m) and its yaw (rad)."""
 
-    def __init__(self, *, variation: str = "none", seed: int = 0) -> None:
-        super().__init__(variation=variation, seed=seed)
+    def __init__(self, *, variation: str = "none", seed: int = 0,
+                 placement: Sequence[float] | None = None) -> None:
+        super().__init__(variation=variation, seed=seed, placement=placement)
         self.marks = mark_positions()
         self.erased = np.zeros(N_MARKS, dtype=bool)
-        self.vase_pos = VASE_POS + self.rng.uniform(-0.015, 0.015, 3)
-        self.vase_yaw = float(self.rng.uniform(-0.15, 0.15))
+        self.vase_pos = VASE_POS + self.placement[:3]
+        self.vase_yaw = float(self.placement[3])
 
     def scene(self) -> SceneSpec:
         # a sponge eraser: a rigid handle (grasped) and a pad on a spring along the tool axis
@@ -205,10 +209,10 @@ class WipeTask(SimTask):
         yield from cmd.grasp(("main",), force_n=GRASP_FORCE_N)
         lift = pose(TOOL_START + np.array([0.0, 0.0, 0.08]))
         # no waits between the moves: every phase shows in the arm's motion (see move_to)
-        yield from cmd.move_to({"main": lift}, speed_m_s=0.2, settle_s=0.0)
+        yield from cmd.move_to({"main": lift}, speed_m_s=0.2)
         phi0 = MARK_ARC_RAD + math.radians(8)  # start on the robot's -y side of the arc
         start = self.surface_pose(phi0, APPROACH_STANDOFF_M)
-        yield from cmd.move_to({"main": start}, speed_m_s=0.2, settle_s=0.0)
+        yield from cmd.move_to({"main": start}, speed_m_s=0.2)
         yield from self._wipe(cmd, robot, phi0)
 
     def _wipe(self, cmd: Commander, robot: SimRobot, phi0: float) -> Iterator[None]:
@@ -248,4 +252,5 @@ class WipeTask(SimTask):
                 touched = self.holder.T_world_object
             cmd.send("main", self.surface_pose(phi, standoff, touched))
             yield
-        yield from cmd.move_to({"main": self.surface_pose(phi, 0.05, touched)}, speed_m_s=0.1)
+        yield from cmd.move_to({"main": self.surface_pose(phi, 0.05, touched)}, speed_m_s=0.1,
+                               settle_s=1.5)
