@@ -122,8 +122,8 @@ def stratified_placements(n: int, dims: int, seed: int = 0) -> Array:
     ``n`` equal strata and every stratum holds exactly one placement (where in it: random).
 
     Demonstrations drawn at random leave parts of the range bare (20 random wipe vases put
-    2 of 20 above +0.1 rad of yaw, where a uniform cover puts 3-4); a lab places the
-    objects of its demonstrations to cover the workspace, which is what this does."""
+    2 above +0.1 rad of yaw, this 3); a lab spreads the objects of its demonstrations over
+    the workspace, which is what this does."""
     if n < 1 or dims < 0:
         raise ConfigError(f"stratified placements need n >= 1 and dims >= 0, got {n}, {dims}")
     rng = np.random.default_rng([seed, 0x9A5E])
