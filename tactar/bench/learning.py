@@ -178,20 +178,19 @@ def _candidates(task: str, variant: str, load: LearningLoad) -> int:
 
 def _demos(task: str, load: LearningLoad, folder: Path) -> Path:
     from tactar.record import SimRecordConfig, record_sim_episodes
-    from tactar.sim.tasks import TASKS, stratified_placements
+    from tactar.sim.tasks import placement_design
 
     _claim(folder, _recording_key(load))
     rec = folder / "demos"
     done = len(list(rec.glob("*.mcap"))) if rec.is_dir() else 0
-    design = (stratified_placements(load.demos, len(TASKS[task].placement_ranges))
-              if load.placement == "stratified" else None)  # as tactar record --seed 0 does
+    design = placement_design(task, load.demos, load.placement)  # as tactar record --seed 0
     for seed in range(done, load.demos):  # one call per seed: each has its own variation
         record_sim_episodes(SimRecordConfig(
             task=task, episodes=1, seed=seed, out_dir=rec,
             variation=load.demo_variations[seed % len(load.demo_variations)],
             cameras=load.cameras, tactile_images=False, push_m=load.push_m,
             push_in_contact=load.push_in_contact,
-            placements=None if design is None else (tuple(map(float, design[seed])),)))
+            placements=None if design is None else (design[seed],)))
     return rec
 
 
@@ -316,9 +315,12 @@ def run(load: LearningLoad | None = None) -> BenchResult:
     unknown = [v for v in load.variants if v not in VARIANTS]
     if unknown:
         raise ConfigError(f"unknown variant(s) {unknown}; use {', '.join(VARIANTS)}")
-    if load.tcp_obs not in ("auto", "relative", "world"):  # tactar.policy.TCP_OBS (torch)
-        raise ConfigError(f"unknown --tcp-obs {load.tcp_obs!r}; use auto, relative or world")
-    if load.placement not in ("random", "stratified"):
+    from tactar.policy import TCP_OBS  # torch: every run trains or evaluates
+    from tactar.sim.tasks import PLACEMENTS
+
+    if load.tcp_obs not in TCP_OBS:
+        raise ConfigError(f"unknown --tcp-obs {load.tcp_obs!r}; use {', '.join(TCP_OBS)}")
+    if load.placement not in PLACEMENTS:
         raise ConfigError(f"--placement must be random or stratified, got {load.placement!r}")
     odd = [v for v in (*load.variations, *load.demo_variations) if v not in VARIATION_NAMES]
     if odd or not load.demo_variations:

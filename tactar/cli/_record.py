@@ -109,10 +109,11 @@ def register(app: typer.Typer) -> None:
                 "live recording runs inside `tactar serve` (A starts/stops, B discards); "
                 "use `tactar record --sim --task wipe --scripted` for simulated demonstrations"
             )
-        if placement not in ("random", "stratified"):
-            raise ConfigError(f"--placement must be random or stratified, got {placement!r}")
+        from tactar.sim.tasks import placement_design
+
+        placements = placement_design(task, max(episodes, 1), placement, seed)
         if through_server:
-            if placement != "random":
+            if placements is not None:
                 raise ConfigError("--placement stratified places the simulated objects itself; "
                                   "--through-server's task places them from --seed")
             if not scripted:
@@ -124,16 +125,6 @@ def register(app: typer.Typer) -> None:
                                    as_json)
             return
         from tactar.record import SimRecordConfig, record_sim_episodes
-
-        placements = None
-        if placement == "stratified":
-            from tactar.sim.tasks import TASKS, stratified_placements
-
-            if task not in TASKS:
-                raise ConfigError(f"unknown task {task!r}; use one of {', '.join(TASKS)}")
-            design = stratified_placements(max(episodes, 1), len(TASKS[task].placement_ranges),
-                                           seed)
-            placements = tuple(tuple(float(v) for v in row) for row in design)
 
         def done(info) -> None:
             if not as_json:

@@ -13,6 +13,25 @@ from tactar.sim.tasks.wipe import WipeTask
 TASKS: dict[str, type[SimTask]] = {t.name: t for t in (LiftTask, PeelTask, WipeTask)}
 
 
+PLACEMENTS = ("random", "stratified")
+"""How a set of episodes places its objects (``tactar record --placement``)."""
+
+
+def placement_design(task: str, episodes: int, how: str, seed: int = 0,
+                     ) -> tuple[tuple[float, ...], ...] | None:
+    """The start placement of each of ``episodes`` episodes of ``task`` (one row of unit
+    coordinates per episode, ``SimTask(placement=row)``): None for "random" (each drawn from
+    its own seed), a Latin hypercube seeded by ``seed`` for "stratified"."""
+    if how not in PLACEMENTS:
+        raise ConfigError(f"--placement must be random or stratified, got {how!r}")
+    if how == "random":
+        return None
+    if task not in TASKS:
+        raise ConfigError(f"unknown task {task!r}; use one of {', '.join(TASKS)}")
+    design = stratified_placements(episodes, len(TASKS[task].placement_ranges), seed)
+    return tuple(tuple(float(v) for v in row) for row in design)
+
+
 def make_task(name: str, *, variation: str = "none", seed: int = 0, **options: Any) -> SimTask:
     """A task by name ("wipe", "peel", "lift"); ``options`` go to its constructor
     (``cup="hard"`` for lift)."""
@@ -25,6 +44,7 @@ def make_task(name: str, *, variation: str = "none", seed: int = 0, **options: A
 
 __all__ = [
     "EXPERT_HZ",
+    "PLACEMENTS",
     "TASKS",
     "VARIATIONS",
     "LiftTask",
@@ -32,5 +52,6 @@ __all__ = [
     "SimTask",
     "WipeTask",
     "make_task",
+    "placement_design",
     "stratified_placements",
 ]
