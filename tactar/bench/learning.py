@@ -86,7 +86,8 @@ class LearningLoad:
         tcp_obs: the observed TCP poses of every training, as ``tactar train --tcp-obs``:
             "relative" (to the last observation), "world", or "auto" (relative with cameras).
         anchors: per task, the tracked object its relative actions are anchored at
-            (``tactar train --anchor``) instead of the TCP, e.g. ``{"wipe": "vase"}``.
+            (``tactar train --anchor``) instead of the TCP, e.g. ``{"wipe": "vase"}``;
+            ``"vase@0.18"``: only within 0.18 m of it (``--anchor-within``).
         train_seed: seeds every training (another seed gives another training of the same
             protocol: the spread between trainings).
         tokenizer_candidates: tokenizers stage 1 trains for each RDP variant whose decoder
@@ -227,13 +228,41 @@ def train_config(task: str, variant: str, data: Path, run: Path, load: LearningL
         dataset=data, out_dir=run, feedback=v.get("feedback", "auto"), cameras=load.cameras,
         window=WindowSpec(horizon=load.horizon, relative=relative,
                           relative_obs=TCP_OBS[load.tcp_obs],
-                          anchor=load.anchors.get(task) if relative else None),
+                          **(_anchor(load.anchors.get(task)) if relative else {})),
         model=ModelConfig(down_dims=load.unet_dims, **model),
         tokenizer_epochs=load.tokenizer_epochs, diffusion_epochs=load.diffusion_epochs,
         batch_size=load.batch_size, seed=load.train_seed,
         tokenizer_candidates=_candidates(task, variant, load), device=load.device,
         progress=load.progress,
     )
+
+
+def parse_anchor(spec: str) -> tuple[str, float | None]:
+    """``"vase"`` -> ("vase", None); ``"vase@0.18"`` -> ("vase", 0.18): the object whose frame
+    relative actions are in, and the distance (m) within which it is (``--anchor-within``)."""
+    name, at, within = spec.partition("@")
+    if not at:
+        return name.strip(), None
+    try:
+        distance = float(within)
+    except ValueError:
+        distance = float("nan")
+    if not name.strip() or not distance > 0:
+        raise ConfigError(f"an anchor is an object, or object@distance in m (vase@0.18), "
+                          f"got {spec!r}")
+    return name.strip(), distance
+
+
+def _anchor(spec: str | None) -> dict[str, Any]:
+    if spec is None:
+        return {}
+    name, within = parse_anchor(spec)
+    return {"anchor": name, "anchor_within": within}
+
+
+def _anchor_text(spec: str) -> str:
+    name, within = parse_anchor(spec)
+    return name if within is None else f"{name} within {within:g} m of it (the TCP elsewhere)"
 
 
 def _evaluate(task: str, run: Path, variation: str, load: LearningLoad) -> _Cell:
@@ -268,7 +297,7 @@ def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, 
              f"{'with' if load.cameras else 'without'} the wrist camera"
              + {"relative": ", the TCP poses observed relative to the last one",
                 "world": ", the TCP poses observed in the world frame"}.get(load.tcp_obs, "")
-             + "".join(f"; {t}'s relative actions anchored at the {o}"
+             + "".join(f"; {t}'s relative actions anchored at the {_anchor_text(o)}"
                        for t, o in load.anchors.items() if t in load.tasks)
              + (f"; training seed {load.train_seed}" if load.train_seed else "") + ".", ""]
     for task, rows in table.items():

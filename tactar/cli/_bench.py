@@ -142,7 +142,8 @@ def register(app: typer.Typer) -> None:
                  "world or auto")] = "auto",
         anchors: Annotated[str, typer.Option(
             "--anchors", help="task=object pairs: relative actions anchored at a tracked "
-            "object instead of the TCP ('' for none)")] = "",
+            "object instead of the TCP; task=object@m: only within m metres of it, e.g. "
+            "wipe=vase@0.18 ('' for none)")] = "",
         train_seed: Annotated[int, typer.Option(
             help="seeds the trainings (another seed: the spread between trainings)")] = 0,
         tokenizer_candidates: Annotated[int, typer.Option(
@@ -157,7 +158,7 @@ def register(app: typer.Typer) -> None:
         from pathlib import Path
 
         from tactar.bench import print_result
-        from tactar.bench.learning import LearningLoad, run
+        from tactar.bench.learning import LearningLoad, parse_anchor, run
         from tactar.errors import ConfigError
 
         def split(text: str) -> tuple[str, ...]:
@@ -166,6 +167,8 @@ def register(app: typer.Typer) -> None:
         pairs = [p.partition("=") for p in split(anchors)]
         if any(not t or not o for t, _, o in pairs):
             raise ConfigError(f"--anchors must look like wipe=vase,lift=cup, got {anchors!r}")
+        for _, _, o in pairs:
+            parse_anchor(o)
 
         load = LearningLoad(
             tasks=split(tasks), out=Path(out), demos=demos, push_m=push, seeds=seeds,

@@ -54,6 +54,11 @@ def register(app: typer.Typer) -> None:
         anchor: Annotated[str | None, typer.Option(
             help="relative actions in the frame of this tracked object (its <name>_object_pose, "
                  "e.g. vase) instead of the TCP's")] = None,
+        anchor_within: Annotated[float | None, typer.Option(
+            help="with --anchor: the object's frame only while the TCP is within this "
+                 "distance (m) of the object's origin, the TCP's elsewhere (a first phase on "
+                 "another object, e.g. wipe's grasp of the eraser: --anchor vase "
+                 "--anchor-within 0.18)")] = None,
         tcp_obs: Annotated[str, typer.Option(
             help="the observed TCP poses: relative (to the last observation: where the arm "
                  "is must come from the images or the tracked objects' poses, which are in "
@@ -101,7 +106,8 @@ def register(app: typer.Typer) -> None:
             dataset=dataset, out_dir=out or _default_run_dir(), feedback=feedback,
             cameras=cameras, objects=objects,
             window=WindowSpec(horizon=horizon, relative=trajectory == "relative",
-                              relative_obs=relative_obs, anchor=anchor),
+                              relative_obs=relative_obs, anchor=anchor,
+                              anchor_within=anchor_within),
             model=ModelConfig(latent_dim=latent_dim, downsample=downsample,
                               down_dims=_dims(unet_dims), policy=policy, tokenizer=tokenizer),
             tokenizer_epochs=tokenizer_epochs,

@@ -306,6 +306,14 @@ class WindowSpec:
             millimetre; anchored at the object, where the tool goes on it is the same in
             every demonstration, and the chunk follows the object to its measured pose.
             The observed TCP poses are then in the object's frame too (not ``relative_obs``).
+        anchor_within: with ``anchor``, the object's frame only for the windows whose arm is
+            within this distance (m, TCP to the object's origin) of it at the last
+            observation; the others are anchored at the TCP as without an anchor. A task
+            whose first phase is on another object (wipe: the eraser's pedestal) keeps it in
+            the TCP's frame, and the stroke on the workpiece is in the workpiece's. The
+            observed TCP poses stay as without an anchor; the arm's pose in the object's
+            frame and whether it is within the distance are observed besides them (the
+            chunk's frame must be known from the observation, as it is at run time).
     """
 
     obs_steps: int = 2
@@ -315,6 +323,12 @@ class WindowSpec:
     relative_obs: bool | None = None
     objects_in_tcp: bool = True
     anchor: str | None = None
+    anchor_within: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.anchor_within is not None and (self.anchor is None or self.anchor_within <= 0):
+            raise InputError("anchor_within needs an anchor object and a distance > 0 m "
+                             "(--anchor OBJECT --anchor-within M)")
 
     def resolved(self, has_cameras: bool) -> WindowSpec:
         if self.relative_obs is not None:
@@ -345,9 +359,9 @@ def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> 
                                      relative=bool(spec.resolved(bool(features.cameras))
                                                    .relative_obs),
                                      objects_in_tcp=spec.objects_in_tcp,
-                                     anchor=spec.anchor))
+                                     anchor=spec.anchor, anchor_within=spec.anchor_within))
         acts.append(episode_actions(ep, features, act_idx, t, relative=spec.relative,
-                                    anchor=spec.anchor))
+                                    anchor=spec.anchor, anchor_within=spec.anchor_within))
         fbs.append(np.concatenate([ep[k][act_idx].reshape(n, spec.horizon, -1)
                                    for k in features.feedback], axis=-1).astype(np.float32))
         for c in features.cameras:
@@ -363,25 +377,37 @@ def raw_windows(replay: ReplayData, features: FeatureSpec, spec: WindowSpec) -> 
 
 def episode_proprio(ep: dict[str, NDArray[Any]], features: FeatureSpec,
                     obs_idx: NDArray[np.intp], *, relative: bool,
-                    objects_in_tcp: bool = False, anchor: str | None = None) -> Array:
+                    objects_in_tcp: bool = False, anchor: str | None = None,
+                    anchor_within: float | None = None) -> Array:
     """(B, obs_steps, P) proprio features at ``obs_idx`` (B, obs_steps) of one episode
     (each object pose once per arm, in that arm's TCP frame, when ``objects_in_tcp``; the
     TCP poses in the ``anchor`` object's frame at the last step, the actions' frame, when
-    given: the chunk's first target is then close to an input, as it is at the TCP)."""
+    given: the chunk's first target is then close to an input, as it is at the TCP; with
+    ``anchor_within``, that pose and whether the arm is within the distance follow each
+    arm's TCP pose, which stays as without an anchor)."""
     parts = []
     tcps = [ep[dataset_key(Key.ROBOT_TCP_POSE, a)][obs_idx].astype(np.float32)
             for a in features.arms] if objects_in_tcp else []
-    base = None
+    base = obj = None
     if anchor is not None:
-        base = action_base(_rows(ep, obs_idx[:, -1], features, anchor), features, anchor)
+        rows = _rows(ep, obs_idx[:, -1], features, anchor)
+        if anchor_within is None:
+            base = action_base(rows, features, anchor)
+        else:
+            obj = action_base(rows, features, anchor)
     for key in features.proprio:
         x = ep[key][obs_idx].astype(np.float32)
         x = x.reshape(*obs_idx.shape, -1)
         parsed = parse_dataset_key(key)
         if base is not None and parsed is not None and parsed.key is Key.ROBOT_TCP_POSE:
             x = to_relative(x, base[parsed.name][:, None, :])
-        elif relative and parsed is not None and parsed.key is Key.ROBOT_TCP_POSE:
-            x = to_relative(x, x[:, -1:, :])
+        elif parsed is not None and parsed.key is Key.ROBOT_TCP_POSE:
+            if obj is not None:
+                in_obj = to_relative(x, obj[parsed.name][:, None, :])
+                near = np.linalg.norm(in_obj[..., :3], axis=-1, keepdims=True)
+                parts += [in_obj, (near < anchor_within).astype(np.float32)]
+            if relative:
+                x = to_relative(x, x[:, -1:, :])
         if objects_in_tcp and parsed is not None and parsed.key is Key.OBJECT_POSE:
             parts += [to_relative(x, tcp) for tcp in tcps]
             continue
@@ -391,13 +417,14 @@ def episode_proprio(ep: dict[str, NDArray[Any]], features: FeatureSpec,
 
 def episode_actions(ep: dict[str, NDArray[Any]], features: FeatureSpec, act_idx: NDArray[np.intp],
                     base_idx: NDArray[np.intp], *, relative: bool,
-                    anchor: str | None = None) -> Array:
+                    anchor: str | None = None, anchor_within: float | None = None) -> Array:
     """(B, horizon, 10 * arms) commanded pose + width per arm, relative to the base pose
-    (the arm's TCP, or the ``anchor`` object's pose) at ``base_idx``."""
+    (the arm's TCP, or the ``anchor`` object's pose: see :func:`action_base`) at ``base_idx``."""
     parts = []
     bases: dict[str, Array] = {}
     if relative:
-        bases = action_base(_rows(ep, base_idx, features, anchor), features, anchor)
+        bases = action_base(_rows(ep, base_idx, features, anchor), features, anchor,
+                            within=anchor_within)
     for arm in features.arms:
         pose = ep[dataset_key(Key.TARGET_TCP_POSE, arm)][act_idx].astype(np.float32)
         if relative:
@@ -417,19 +444,28 @@ def _rows(ep: dict[str, NDArray[Any]], idx: NDArray[np.intp], features: FeatureS
 
 
 def action_base(values: Mapping[str, Any], features: FeatureSpec,
-                anchor: str | None) -> dict[str, Array]:
+                anchor: str | None, *, within: float | None = None) -> dict[str, Array]:
     """Per arm, the pose9 relative actions are anchored to: its TCP, or the ``anchor``
-    object's tracked pose (one for all arms), from ``values`` (keys as in the dataset)."""
+    object's tracked pose (one for all arms), from ``values`` (keys as in the dataset);
+    with ``within``, the object's only where the arm's TCP is within that distance (m) of
+    it, elsewhere the TCP's (row by row, for (..., 9) values)."""
+    tcps = {a: np.asarray(values[dataset_key(Key.ROBOT_TCP_POSE, a)], np.float32)
+            for a in features.arms}
     if anchor is None:
-        return {a: np.asarray(values[dataset_key(Key.ROBOT_TCP_POSE, a)], np.float32)
-                for a in features.arms}
+        return tcps
     key = dataset_key(Key.OBJECT_POSE, anchor)
     if anchor not in features.objects or key not in values:
         raise InputError(
             f"actions anchored at {anchor!r}, but {key} is not among the observed object poses "
             f"({', '.join(features.objects) or 'none'}); record the object's pose or drop --anchor")
     base = np.asarray(values[key], np.float32)
-    return {a: base for a in features.arms}
+    if within is None:
+        return {a: base for a in features.arms}
+    out = {}
+    for a, tcp in tcps.items():
+        near = np.linalg.norm(tcp[..., :3] - base[..., :3], axis=-1, keepdims=True) < within
+        out[a] = np.where(near, base, tcp).astype(np.float32)
+    return out
 
 
 def action_range(replay: ReplayData, features: FeatureSpec) -> tuple[Array, Array]:

@@ -315,7 +315,8 @@ class RDPPolicy:
         proprio = self.meta.proprio_norm(episode_proprio(
             ep, self.features, np.arange(len(window))[None],
             relative=bool(self.meta.window.relative_obs),
-            objects_in_tcp=self.meta.window.objects_in_tcp, anchor=self.meta.window.anchor))
+            objects_in_tcp=self.meta.window.objects_in_tcp, anchor=self.meta.window.anchor,
+            anchor_within=self.meta.window.anchor_within))
         images = {k: torch.from_numpy(np.stack([resize_image(o.images[k], self.meta.model.image_hw)
                                                 for o in window])[None]).to(self.device)
                   for k in self.features.cameras}
@@ -335,7 +336,8 @@ class RDPPolicy:
         tokenizer = self.model.tokenizer
         state = _Chunk(z, 0) if tokenizer is None else tokenizer.start(z)
         latest = window[-1]
-        base = action_base(latest.values, self.features, self.meta.window.anchor)
+        base = action_base(latest.values, self.features, self.meta.window.anchor,
+                           within=self.meta.window.anchor_within)
         return Plan(state=state, base=base, observation=latest)
 
     def install(self, plan: Plan, *, skip: int = 0, crossfade: int = 0) -> None:

@@ -138,3 +138,45 @@ def test_actions_anchored_at_a_tracked_object(wipe_zarr: Path, tmp_path: Path) -
                               diffusion_epochs=1,
                               window=WindowSpec(relative=False, anchor="vase")))
     assert not run.exists()
+
+
+def test_actions_anchored_at_an_object_only_near_it(wipe_zarr: Path) -> None:
+    """With ``anchor_within``, a window's chunk is in the vase's frame where the arm is within
+    the distance of the vase at its last observation and in the TCP's frame elsewhere (the
+    grasp on the eraser's pedestal); which of the two, and the arm's pose in the vase's
+    frame, are observed; the live base switches the same way."""
+    from tactar.policy._data import action_base, action_to_targets
+
+    replay = load_replay(wipe_zarr)
+    f = choose_features(set(replay.data), rate_hz=replay.rate_hz)
+    tcp = replay.data["main_robot_tcp_pose"][:]
+    vase = replay.data["vase_object_pose"][:]
+    cmd = replay.data["main_target_tcp_pose"][:]
+    distance = np.linalg.norm(tcp[:, :3] - vase[:, :3], axis=1)
+    within = float(np.median(distance))  # both kinds of window in the data
+    plain = raw_windows(replay, f, WindowSpec(obs_steps=2, obs_stride=2, horizon=16))
+    w = raw_windows(replay, f, WindowSpec(obs_steps=2, obs_stride=2, horizon=16,
+                                          anchor="vase", anchor_within=within))
+    ends = np.asarray(replay.episode_ends)
+    checked = {True: 0, False: 0}
+    for row in range(0, int(ends[0]) - 16, 5):
+        near = bool(distance[row] < within)
+        base = vase[row] if near else tcp[row]
+        np.testing.assert_allclose(to_absolute(w.actions[row, :, :9], base[None]),
+                                   cmd[row:row + 16], atol=1e-5)
+        # observed: the TCP pose in the vase's frame and the flag, then what a plain window has
+        last = w.proprio[row, -1]
+        np.testing.assert_allclose(to_absolute(last[None, :9], vase[row][None])[0], tcp[row],
+                                   atol=1e-5)
+        assert last[9] == float(near)
+        np.testing.assert_allclose(last[10:], plain.proprio[row, -1], atol=1e-6)
+        values = {k: v[row] for k, v in replay.data.items()}
+        live = action_base(values, f, "vase", within=within)
+        np.testing.assert_array_equal(live["main"], base)
+        target = action_to_targets(w.actions[row, 0], live, f, relative=True)["main"][0]
+        np.testing.assert_allclose(target, cmd[row], atol=1e-5)
+        checked[near] += 1
+    assert checked[True] > 3 and checked[False] > 3
+    for bad in ({"anchor_within": 0.1}, {"anchor": "vase", "anchor_within": 0.0}):
+        with pytest.raises(InputError, match="anchor_within"):
+            WindowSpec(**bad)  # type: ignore[arg-type]

@@ -154,3 +154,29 @@ def test_tokenizer_candidates_go_to_the_variants_the_probe_can_read(tmp_path: Pa
     assert "tokenizer_candidates" not in _training_key("wipe", "rdp", LearningLoad())
     assert _training_key("wipe", "dp", LearningLoad(tcp_obs="world"))["tcp_obs"] == "world"
     assert "tcp_obs" not in _training_key("wipe", "dp", LearningLoad())
+
+
+def test_an_anchor_within_a_distance_reaches_every_relative_variant(tmp_path: Path) -> None:
+    """``--anchors wipe=vase@0.18``: every variant with relative actions (DP too) is anchored
+    at the vase within 0.18 m of it; the absolute ablation is not; malformed distances stop."""
+    from tactar.bench.learning import LearningLoad, _training_key, parse_anchor, train_config
+    from tactar.errors import ConfigError
+
+    load = LearningLoad(anchors={"wipe": "vase@0.18"})
+    for variant in ("rdp-small-latent", "dp"):
+        w = train_config("wipe", variant, tmp_path / "d.zarr", tmp_path / variant, load).window
+        assert (w.anchor, w.anchor_within) == ("vase", 0.18), variant
+    w = train_config("wipe", "rdp-absolute", tmp_path / "d.zarr", tmp_path / "a", load).window
+    assert (w.anchor, w.anchor_within) == (None, None)
+    w = train_config("peel", "rdp", tmp_path / "d.zarr", tmp_path / "p", load).window
+    assert w.anchor is None
+    # another distance is another training
+    assert _training_key("wipe", "rdp", load)["anchor"] == "vase@0.18"
+    assert parse_anchor("vase") == ("vase", None)
+    for bad in ("vase@", "vase@far", "vase@-0.1", "@0.2"):
+        with pytest.raises(ConfigError, match="object@distance"):
+            parse_anchor(bad)
+    p = subprocess.run([*tactar_command(), "bench", "learning", "--out", str(tmp_path / "r"),
+                        "--anchors", "wipe=vase@0"], capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0 and "object@distance" in p.stderr and "Traceback" not in p.stderr
+    assert not (tmp_path / "r").exists()

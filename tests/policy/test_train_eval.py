@@ -287,7 +287,8 @@ def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     out = subprocess.run(
         [*tactar_command(), "train", str(wipe_zarr), "--out", str(run), "--tokenizer-epochs", "2",
-         "--diffusion-epochs", "2", "--horizon", "16", "--tcp-obs", "relative", "--json"],
+         "--diffusion-epochs", "2", "--horizon", "16", "--tcp-obs", "relative",
+         "--anchor", "vase", "--anchor-within", "0.18", "--json"],
         capture_output=True, text=True, timeout=300, check=False,
     )
     assert out.returncode == 0, out.stderr
@@ -295,7 +296,10 @@ def test_train_and_eval_commands(wipe_zarr: Path, tmp_path: Path) -> None:
     assert summary["tokenizer_steps"] > 0 and Path(summary["checkpoint"]).is_file()
     # the observed TCP poses relative to the last one: where the arm is comes from the
     # tracked objects' poses in its TCP frame (the eval below runs it in the simulator)
-    assert RDPPolicy.load(run).meta.window.relative_obs is True
+    window = RDPPolicy.load(run).meta.window
+    assert window.relative_obs is True
+    # the chunks near the vase in its frame, the grasp's in the TCP's (evaluated below)
+    assert window.anchor == "vase" and window.anchor_within == 0.18
     assert "stage 2/2" in out.stderr  # progress bars with rate and ETA go to stderr
     ev = subprocess.run(
         [*tactar_command(), "eval", str(run), "--episodes", "1", "--seconds", "1.5",
@@ -451,6 +455,8 @@ def test_bad_training_input_is_one_line_before_any_training(wipe_zarr: Path,
          "unknown trajectory"),
         (["train", str(wipe_zarr), "--out", str(tmp_path / "e"), "--tcp-obs", "sideways"],
          "unknown --tcp-obs 'sideways'"),
+        (["train", str(wipe_zarr), "--out", str(tmp_path / "f"), "--anchor-within", "0.2"],
+         "anchor_within needs an anchor object"),
     ):
         p = subprocess.run([*tactar_command(), *args], capture_output=True, text=True,
                            timeout=120)
