@@ -153,6 +153,10 @@ def register(app: typer.Typer) -> None:
         crossfade_steps: Annotated[int, typer.Option(
             help="steps over which a new chunk takes over from the rest of the last one "
                  "(0: at once; at most chunk - execute steps)")] = 0,
+        rebase_steps: Annotated[int | None, typer.Option(
+            help="a new chunk starts at the position last commanded, the offset fading out "
+                 "over this many steps (0: none) [default: the executed steps for a policy "
+                 "anchored at an object, else 0]")] = None,
         max_force: Annotated[float | None, typer.Option(
             help="safety stop above this TCP contact force, N (0: none)")] = 60.0,
         record: Annotated[Path | None, typer.Option(
@@ -167,7 +171,7 @@ def register(app: typer.Typer) -> None:
             checkpoint=checkpoint, task=task, episodes=episodes, seed=seed, variation=variation,
             seconds=seconds, device=device, record_dir=record,
             runner=RunnerConfig(execute_steps=execute_steps, latency_steps=latency_steps,
-                                crossfade_steps=crossfade_steps,
+                                crossfade_steps=crossfade_steps, rebase_steps=rebase_steps,
                                 max_contact_force_n=max_force or None),
         ))
         for e in r.episodes:

@@ -259,6 +259,8 @@ class RDPPolicy:
         self._state: Any = None
         self._base: dict[str, NDArray[np.float32]] = {}
         self._fade: _Fade | None = None
+        self._rebase: _Rebase | None = None
+        self._last: dict[str, NDArray[np.float32]] = {}
         self.plans = 0
 
     @classmethod
@@ -279,6 +281,8 @@ class RDPPolicy:
         self._state = None
         self._base = {}
         self._fade = None
+        self._rebase = None
+        self._last = {}
 
     def observe(self, obs: Observation) -> None:
         missing = [k for k in (*self.features.proprio, *self.features.feedback)
@@ -340,7 +344,9 @@ class RDPPolicy:
                            within=self.meta.window.anchor_within)
         return Plan(state=state, base=base, observation=latest)
 
-    def install(self, plan: Plan, *, skip: int = 0, crossfade: int = 0) -> None:
+    @torch.no_grad()
+    def install(self, plan: Plan, *, skip: int = 0, crossfade: int = 0,
+                rebase: int = 0) -> None:
         """Execute ``plan`` from now on, its first ``skip`` actions dropped (latency
         matching: they are in the past when it arrives).
 
@@ -349,18 +355,43 @@ class RDPPolicy:
         Two chunks sampled a second apart need not agree where they overlap; without it
         the target jumps by their difference at the switch, a jolt when the tool presses
         on something.
+
+        ``rebase``: the new chunk starts at the position last commanded: the difference
+        between that and the chunk's first target (after the skipped ones) is added to its
+        targets' positions, fading linearly to nothing over this many steps, so the chunk
+        ends where it was sampled to. A chunk anchored at an object must read where the arm
+        is from the observation and misses it by millimetres (each one a jolt); one
+        anchored at the TCP starts there by construction.
         """
         fade = None
         if crossfade > 0 and self._state is not None and self.steps_left > 0:
             fade = _Fade(self._state, self._base, min(crossfade, self.steps_left))
-        self._state, self._base, self._fade = plan.state, plan.base, None
+        last = self._last
+        self._state, self._base, self._fade, self._rebase = plan.state, plan.base, None, None
         self.plans += 1
         self.skip(skip)
         self._fade = fade
+        if rebase > 0 and last:
+            fb_t = (self._feedback(self._history[-1] if self._history else plan.observation)
+                    if self.model.tokenizer is not None else None)
+            first, _ = self._decode(self._state, self._base, fb_t)  # the state is not consumed
+            self._rebase = _Rebase({arm: (last[arm] - first[arm][0][:3]).astype(np.float32)
+                                    for arm in first if arm in last}, rebase)
 
-    def plan(self, *, crossfade: int = 0) -> None:
-        """Sample a latent chunk from the observation history (the slow policy)."""
-        self.install(self.sample(), crossfade=crossfade)
+    def continue_from(self, positions: dict[str, NDArray[np.floating]] | None) -> None:
+        """Where each arm was last commanded to (world, m): the start of the next rebased
+        chunk (``install(rebase=...)``). The policy remembers its own last targets; after
+        someone else moved or held the arm (an operator's takeover, a stop) those are
+        stale and a rebased chunk would start by jumping back to them. ``None``: forget,
+        the next chunk starts as sampled."""
+        self._last = ({} if positions is None else
+                      {arm: np.asarray(p, np.float32).reshape(-1)[:3].copy()
+                       for arm, p in positions.items()})
+
+    def plan(self, *, crossfade: int = 0, skip: int = 0, rebase: int = 0) -> None:
+        """Sample a latent chunk from the observation history (the slow policy) and
+        install it (:meth:`install`)."""
+        self.install(self.sample(), skip=skip, crossfade=crossfade, rebase=rebase)
 
     @torch.no_grad()
     def preview(self, plan: Plan) -> dict[str, NDArray[np.float32]]:
@@ -401,16 +432,26 @@ class RDPPolicy:
             fb_t = self._feedback(obs if obs is not None else self._history[-1])
         targets, self._state = self._decode(self._state, self._base, fb_t)
         fade = self._fade
-        if fade is None:
-            return targets
-        old, fade.state = self._decode(fade.state, fade.base, fb_t)
-        fade.done += 1
-        w = fade.done / (fade.steps + 1)  # the new chunk's share, 1/(n+1) .. n/(n+1)
-        if fade.done >= fade.steps:
-            self._fade = None
-        return {arm: (_blend_pose9(old[arm][0], pose, w),
-                      (1.0 - w) * old[arm][1] + w * width)
-                for arm, (pose, width) in targets.items()}
+        if fade is not None:
+            old, fade.state = self._decode(fade.state, fade.base, fb_t)
+            fade.done += 1
+            w = fade.done / (fade.steps + 1)  # the new chunk's share, 1/(n+1) .. n/(n+1)
+            if fade.done >= fade.steps:
+                self._fade = None
+            targets = {arm: (_blend_pose9(old[arm][0], pose, w),
+                             (1.0 - w) * old[arm][1] + w * width)
+                       for arm, (pose, width) in targets.items()}
+        rebase = self._rebase
+        if rebase is not None:
+            share = 1.0 - rebase.done / rebase.steps  # 1 at the chunk's first action
+            rebase.done += 1
+            if rebase.done >= rebase.steps:
+                self._rebase = None
+            targets = {arm: (_shifted(pose, share * rebase.offset[arm])
+                             if arm in rebase.offset else pose, width)
+                       for arm, (pose, width) in targets.items()}
+        self._last = {arm: np.array(pose[:3], np.float32) for arm, (pose, _) in targets.items()}
+        return targets
 
     def _decode(self, state: Any, base: dict[str, NDArray[np.float32]], fb_t: Tensor | None,
                 ) -> tuple[dict[str, tuple[NDArray[np.float32], float]], Any]:
@@ -438,10 +479,12 @@ class RDPPolicy:
     def skip(self, steps: int) -> None:
         """Latency matching: drop the first ``steps`` actions of the chunk, fed the latest
         feedback (they are already in the past when the plan arrives)."""
-        fade, self._fade = self._fade, None  # the skipped actions are the new chunk's alone
+        # the skipped actions are the new chunk's alone, and never commanded
+        fade, rebase, last = self._fade, self._rebase, self._last
+        self._fade = self._rebase = None
         for _ in range(min(steps, max(0, self.steps_left - 1))):
             self.act()
-        self._fade = fade
+        self._fade, self._rebase, self._last = fade, rebase, last
 
 
 @dataclass(frozen=True)
@@ -471,6 +514,22 @@ class _Fade:
     base: dict[str, NDArray[np.float32]]
     steps: int
     done: int = 0
+
+
+@dataclass
+class _Rebase:
+    """A new chunk's offset (per arm, m) to the position last commanded, fading out over
+    ``steps`` actions (:meth:`RDPPolicy.install`)."""
+
+    offset: dict[str, NDArray[np.float32]]
+    steps: int
+    done: int = 0
+
+
+def _shifted(pose: NDArray[np.float32], dp: NDArray[np.float32]) -> NDArray[np.float32]:
+    out = np.array(pose, np.float32)
+    out[:3] += dp
+    return out
 
 
 def _blend_pose9(a: NDArray[np.float32], b: NDArray[np.float32], w: float) -> NDArray[np.float32]:

@@ -49,6 +49,11 @@ class RunnerConfig:
         crossfade_steps: steps over which the actions go over from the rest of the old
             chunk to the new one (:meth:`RDPPolicy.install`), at most what is left of a
             chunk (chunk - execute_steps); 0 = switch at once.
+        rebase_steps: a new chunk starts at the position last commanded, its offset to it
+            fading out over this many steps (:meth:`RDPPolicy.install`); None: the executed
+            part of the chunk (``execute_steps``) for a policy anchored at an object (whose
+            chunks read the arm's place from the observation), 0 (none) for one anchored
+            at the TCP.
         gripper_max_force_n: force limit of gripper closing.
         max_contact_force_n: safety stop: when the measured TCP force of any arm exceeds
             this, every arm holds and the runner stops acting (None: no limit).
@@ -57,6 +62,7 @@ class RunnerConfig:
     execute_steps: int | None = None
     latency_steps: int = 0
     crossfade_steps: int = 0
+    rebase_steps: int | None = None
     gripper_max_force_n: float = 25.0
     max_contact_force_n: float | None = 60.0
 
@@ -87,6 +93,11 @@ class PolicyRunner:
         if not 0 <= self.crossfade_steps <= left:
             raise InputError(f"crossfade_steps must be in 0..{left} (what is left of a chunk "
                              f"after execute_steps {self.execute_steps})")
+        anchored = policy.meta.window.anchor is not None
+        self.rebase_steps = (self.config.rebase_steps if self.config.rebase_steps is not None
+                             else self.execute_steps if anchored else 0)
+        if self.rebase_steps < 0:
+            raise InputError(f"rebase_steps must be >= 0, got {self.rebase_steps}")
         missing = [a for a in policy.features.arms if a not in robot.arm_names]
         if missing:
             raise InputError(
@@ -153,8 +164,8 @@ class PolicyRunner:
         self.policy.observe(obs)
         if self.policy.steps_left == 0 or self._executed >= self.execute_steps:
             t0 = time.perf_counter()
-            self.policy.plan(crossfade=self.crossfade_steps)
-            self.policy.skip(cfg.latency_steps)
+            self.policy.plan(crossfade=self.crossfade_steps, skip=cfg.latency_steps,
+                             rebase=self.rebase_steps)
             self.stats.plan_ms.append((time.perf_counter() - t0) * 1e3)
             self.stats.plans += 1
             self._executed = 0

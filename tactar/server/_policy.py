@@ -381,7 +381,10 @@ class LivePolicy:
             self._request()
             return
         plan = self.policy.plan_from(result.latent, window)
-        self.policy.install(plan, skip=late, crossfade=self.runner.crossfade_steps)
+        if not self._have_chunk:  # after a start, hold, stop or takeover: from the arm
+            self.policy.continue_from(self._commanded())
+        self.policy.install(plan, skip=late, crossfade=self.runner.crossfade_steps,
+                            rebase=self.runner.rebase_steps)
         self._have_chunk = True
         self._executed = 0
         self.stats.plans += 1
@@ -389,6 +392,18 @@ class LivePolicy:
         self.stats.plan_times_s.append(time.monotonic())
         self._plan_index += 1
         self._publish_plan(result.preview, late)
+
+    def _commanded(self) -> dict[str, NDArray[np.float32]]:
+        """Each policy-driven arm's commanded position (its held or last target; the
+        measured TCP where it has none): where a chunk after a gap starts."""
+        out: dict[str, NDArray[np.float32]] = {}
+        for arm in self.arms:
+            if self._taken[arm]:
+                continue
+            state = self.robot.get_state(arm)
+            T = state.T_world_target if state.T_world_target is not None else state.T_world_tcp
+            out[arm] = np.asarray(T.position, np.float32)
+        return out
 
     def _publish_plan(self, preview: dict[str, NDArray[np.float32]], skipped: int) -> None:
         now = time.monotonic_ns()

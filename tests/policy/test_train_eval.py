@@ -123,6 +123,75 @@ def test_a_crossfade_hands_over_from_the_rest_of_the_old_chunk(trained: TrainRes
     assert np.linalg.norm(old_actions[executed][0][:3] - new_actions[0][0][:3]) > 1e-3
 
 
+def test_a_rebased_chunk_starts_at_the_last_commanded_position(trained: TrainResult,
+                                                               wipe_zarr: Path) -> None:
+    """``install(rebase=N)``: the new chunk's first executed target is where the last
+    commanded one was (the skipped actions were never commanded), the offset fades out
+    linearly over N steps, and the chunk then goes on exactly as sampled."""
+    replay = load_replay(wipe_zarr)
+    policy = RDPPolicy.load(trained.checkpoint, seed=4)
+    early, later = _row_observation(replay, policy, 30), _row_observation(replay, policy, 90)
+    policy.observe(early)
+    old = policy.sample()
+    policy.observe(later)
+    new = policy.sample()
+    skip, steps = 2, 6
+    plain = RDPPolicy.load(trained.checkpoint)
+    plain.observe(later)
+    plain.install(new, skip=skip)
+    as_sampled = [plain.act(later)["main"] for _ in range(steps + 2)]
+    policy.install(old)
+    last = [policy.act(later)["main"][0] for _ in range(5)][-1]
+    policy.install(new, skip=skip, rebase=steps)
+    offset = last[:3] - as_sampled[0][0][:3]
+    assert np.linalg.norm(offset) > 1e-3  # the two chunks disagree (else this shows nothing)
+    for k in range(steps + 2):
+        pose, width = policy.act(later)["main"]
+        share = max(0.0, 1 - k / steps)
+        np.testing.assert_allclose(pose[:3], as_sampled[k][0][:3] + share * offset, atol=1e-6)
+        np.testing.assert_array_equal(pose[3:], as_sampled[k][0][3:])  # rotation untouched
+        assert width == as_sampled[k][1]
+        if k == 0:
+            np.testing.assert_allclose(pose[:3], last[:3], atol=1e-6)
+    # after someone else moved the arm, the chunk starts where it was left (continue_from)
+    policy.install(old)
+    policy.act(later)
+    moved = as_sampled[0][0][:3] + np.array([0.02, -0.01, 0.005], np.float32)
+    policy.continue_from({"main": moved})
+    policy.install(new, skip=skip, rebase=steps)
+    np.testing.assert_allclose(policy.act(later)["main"][0][:3], moved, atol=1e-6)
+    # the first chunk of an episode has nothing to start from: as sampled
+    policy.reset()
+    policy.observe(later)
+    policy.install(new, skip=skip, rebase=steps)
+    np.testing.assert_array_equal(policy.act(later)["main"][0], as_sampled[0][0])
+    policy.continue_from(None)  # forgotten: as sampled too
+    policy.install(new, skip=skip, rebase=steps)
+    np.testing.assert_array_equal(policy.act(later)["main"][0], as_sampled[0][0])
+
+
+def test_the_runner_rebases_the_chunks_of_a_policy_anchored_at_an_object(
+        trained: TrainResult) -> None:
+    import dataclasses
+
+    from tactar.sim import open_episode
+
+    tcp = RDPPolicy.load(trained.checkpoint)
+    anchored = RDPPolicy.load(trained.checkpoint)
+    anchored.meta.window = dataclasses.replace(anchored.meta.window, anchor="vase")
+    with open_episode("wipe", tactile=False, cameras=False) as ep:
+        def runner(policy: RDPPolicy, **config: int) -> PolicyRunner:
+            return PolicyRunner(policy, ep.robot, _NoReadings(),
+                                RunnerConfig(execute_steps=12, **config))
+
+        assert runner(tcp).rebase_steps == 0
+        assert runner(anchored).rebase_steps == 12  # the executed part of each chunk
+        assert runner(anchored, rebase_steps=0).rebase_steps == 0
+        assert runner(tcp, rebase_steps=5).rebase_steps == 5
+        with pytest.raises(InputError, match="rebase_steps must be >= 0"):
+            runner(tcp, rebase_steps=-1)
+
+
 def test_a_crossfade_longer_than_what_is_left_of_a_chunk_is_refused(
         trained: TrainResult) -> None:
     from tactar.sim import open_episode

@@ -158,6 +158,44 @@ def test_grip_takes_the_arm_over_and_release_hands_it_back(policy_server) -> Non
     assert fine.features == base.features and fine.meta.model == base.meta.model
 
 
+def test_a_rebased_chunk_after_a_takeover_starts_where_the_operator_left_the_arm(
+        policy_server) -> None:
+    """Chunks started where the last target was (an object-anchored policy's default):
+    after a takeover the last target is the operator's, not the policy's own from before
+    it, or the hand-back would drive the arm back to where the policy left it."""
+    srv = policy_server
+    srv.core.policy.runner.rebase_steps = 24  # as an anchored policy has it
+    assert wait_for(lambda: arm_state(srv.url)["driver"] == "policy", timeout_s=30)
+    with WsClient(f"{srv.ws_url}?token={TOKEN}") as ws:
+        ws.send(hello())
+        ws.next_json("welcome")
+        ws.send('{"type": "command", "name": "start_episode"}')
+        with SteadyController(ws) as hand:
+            time.sleep(0.5)  # the policy drives, its last targets remembered
+            hand.frame = {"grip": True}
+            assert wait_for(lambda: arm_state(srv.url)["driver"] == "teleop")
+            for k in range(80):  # 4 cm to the left, then still
+                hand.frame = {"grip": True, "dx": -0.04 * min(1.0, k / 30)}
+                time.sleep(1 / 60)
+            time.sleep(0.3)
+            hand.frame = {"dx": -0.04}
+            assert wait_for(lambda: arm_state(srv.url)["driver"] == "policy", timeout_s=5)
+            time.sleep(0.5)
+        ws.send('{"type": "command", "name": "stop_episode"}')
+        assert wait_for(lambda: len(srv.core.rig.recorder.saved) == 1, timeout_s=10)
+    cmd = load_episode(srv.core.rig.recorder.saved[0]).commands["main"]
+    source = np.asarray(cmd.source)
+    ok = np.asarray(cmd.accepted, bool) & np.all(np.isfinite(cmd.position_m), axis=1)
+    pos = np.asarray(cmd.position_m)
+    teleop = np.flatnonzero((source == "teleop") & ok)
+    assert teleop.size and np.ptp(pos[teleop, 1]) > 0.03  # the operator moved the arm
+    back = np.flatnonzero((source == "policy") & ok & (np.arange(len(source)) > teleop[-1]))
+    assert back.size, "the policy did not drive again"
+    # the policy's first target after the hand-back is where the operator left the arm
+    jump = np.linalg.norm(pos[back[0]] - pos[teleop[-1]])
+    assert jump < 0.01, jump
+
+
 def test_b_stops_the_policy_the_arm_holds_and_b_resumes_it(policy_server) -> None:
     srv = policy_server
     assert wait_for(lambda: arm_state(srv.url)["driver"] == "policy", timeout_s=30)
