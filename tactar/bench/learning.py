@@ -262,7 +262,8 @@ def _anchor(spec: str | None) -> dict[str, Any]:
 
 def _anchor_text(spec: str) -> str:
     name, within = parse_anchor(spec)
-    return name if within is None else f"{name} within {within:g} m of it (the TCP elsewhere)"
+    where = name if within is None else f"{name} within {within:g} m of it (the TCP elsewhere)"
+    return where + ", each chunk started where the last one ended (tactar eval --rebase-steps)"
 
 
 def _evaluate(task: str, run: Path, variation: str, load: LearningLoad) -> _Cell:
