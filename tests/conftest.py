@@ -84,6 +84,21 @@ def kill_when(proc: subprocess.Popen[bytes], ready: Callable[[], bool],
         proc.wait(timeout=30)
 
 
+def saved_run_state(run: Path) -> dict:
+    """What a training's resume file says (stage, epoch, rollout checks); {} before it has
+    one. The file is replaced atomically, so a read never sees half of it."""
+    import json
+
+    import torch
+
+    try:
+        blob = torch.load(run / "resume.pt", weights_only=True)
+    except (FileNotFoundError, RuntimeError, EOFError):
+        return {}
+    return {"stage": blob["stage"], "epoch": int(blob["epoch"]),
+            "checks": json.loads(blob.get("checks", "[]"))}
+
+
 # --------------------------------------------------- a real (tiny) trained policy, built once
 
 

@@ -93,6 +93,9 @@ class LearningLoad:
         tokenizer_candidates: tokenizers stage 1 trains for each RDP variant whose decoder
             the feedback probe can read, keeping one that presses on when contact is lost
             (``tactar train --tokenizer-candidates``); the other variants train one.
+        select_rollouts / select_every: every training (DP's too) keeps the slow-policy
+            weights that score best in this many check episodes of the task (seeds 500 ...)
+            every this many stage-2 epochs (``tactar train --select-rollouts``); 0: the last.
         device: torch device.
     """
 
@@ -116,6 +119,8 @@ class LearningLoad:
     anchors: dict[str, str] = field(default_factory=dict)
     train_seed: int = 0
     tokenizer_candidates: int = 1
+    select_rollouts: int = 0
+    select_every: int = 25
     device: str = "cpu"
     progress: bool = True
 
@@ -166,7 +171,9 @@ def _training_key(task: str, variant: str, load: LearningLoad) -> dict[str, Any]
             "anchor": load.anchors.get(task), "train_seed": load.train_seed,
             **({"tcp_obs": load.tcp_obs} if load.tcp_obs != "auto" else {}),
             **({"tokenizer_candidates": candidates}
-               if (candidates := _candidates(task, variant, load)) > 1 else {})}
+               if (candidates := _candidates(task, variant, load)) > 1 else {}),
+            **({"select_rollouts": load.select_rollouts, "select_every": load.select_every}
+               if load.select_rollouts else {})}
 
 
 def _candidates(task: str, variant: str, load: LearningLoad) -> int:
@@ -219,7 +226,7 @@ def train_config(task: str, variant: str, data: Path, run: Path, load: LearningL
                  ) -> TrainConfig:
     """The training of ``variant`` (a key of :data:`VARIANTS`): what ``tactar train`` gets
     from the same options."""
-    from tactar.policy import TCP_OBS, ModelConfig, TrainConfig, WindowSpec
+    from tactar.policy import TCP_OBS, ModelConfig, RolloutSelection, TrainConfig, WindowSpec
 
     v = VARIANTS[variant]
     relative = v.get("relative", True)
@@ -234,6 +241,8 @@ def train_config(task: str, variant: str, data: Path, run: Path, load: LearningL
         batch_size=load.batch_size, seed=load.train_seed,
         tokenizer_candidates=_candidates(task, variant, load), device=load.device,
         progress=load.progress,
+        selection=RolloutSelection(episodes=load.select_rollouts,
+                                   every_epochs=load.select_every, task=task),
     )
 
 
@@ -300,6 +309,9 @@ def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, 
                 "world": ", the TCP poses observed in the world frame"}.get(load.tcp_obs, "")
              + "".join(f"; {t}'s relative actions anchored at the {_anchor_text(o)}"
                        for t, o in load.anchors.items() if t in load.tasks)
+             + (f"; each training (DP's too) keeps the slow-policy weights that scored best "
+                f"in {load.select_rollouts} check episodes (seeds 500 and up) every "
+                f"{load.select_every} epochs" if load.select_rollouts else "")
              + (f"; training seed {load.train_seed}" if load.train_seed else "") + ".", ""]
     for task, rows in table.items():
         lines += [f"### {task}", "",
@@ -309,7 +321,9 @@ def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, 
             t = trained[task][variant]
             lines.append(f"| {variant} | " + " | ".join(
                 f"{cells[v].mean:.2f} +- {cells[v].std:.2f}" for v in load.variations)
-                + f" | {t['seconds'] / 60:.1f} min, {t.get('val_position_error_mm') or 0:.1f} mm |")
+                + f" | {t['seconds'] / 60:.1f} min, {t.get('val_position_error_mm') or 0:.1f} mm"
+                + (f", epoch {t['selected_epoch']} kept" if t.get("selected_epoch") else "")
+                + " |")
         lines.append("")
     return "\n".join(lines)
 

@@ -6,6 +6,8 @@ from typing import Annotated
 
 import typer
 
+from tactar.cli._policy import SelectEveryOpt, SelectRolloutsOpt
+
 JsonOpt = Annotated[
     bool, typer.Option("--json", help="also print the raw numbers and figures as one JSON line")
 ]
@@ -150,6 +152,8 @@ def register(app: typer.Typer) -> None:
             help="tokenizers trained per RDP variant the feedback probe can read; the one "
                  "kept presses on when contact is lost (tactar train --tokenizer-candidates)")
         ] = 1,
+        select_rollouts: SelectRolloutsOpt = 0,
+        select_every: SelectEveryOpt = 25,
         device: Annotated[str, typer.Option(help="torch device")] = "cpu",
         as_json: JsonOpt = False,
     ) -> None:
@@ -178,7 +182,8 @@ def register(app: typer.Typer) -> None:
             tokenizer_epochs=tokenizer_epochs, diffusion_epochs=diffusion_epochs,
             unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras, tcp_obs=tcp_obs,
             anchors={t.strip(): o.strip() for t, _, o in pairs}, train_seed=train_seed,
-            tokenizer_candidates=tokenizer_candidates, device=device)
+            tokenizer_candidates=tokenizer_candidates, select_rollouts=select_rollouts,
+            select_every=select_every, device=device)
         print_result(run(load), as_json=as_json)
 
     @bench.command("web")

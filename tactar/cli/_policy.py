@@ -11,6 +11,11 @@ from typing import Annotated
 import typer
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="also print the result as one JSON line")]
+SelectRolloutsOpt = Annotated[int, typer.Option(
+    help="choose the slow policy's weights by rollouts: every --select-every epochs of stage 2 "
+         "run this many episodes of the task in the simulator and keep the best-scoring "
+         "weights (0: keep the last)")]
+SelectEveryOpt = Annotated[int, typer.Option(help="stage-2 epochs between rollout checks")]
 
 
 def _default_run_dir() -> Path:
@@ -87,6 +92,15 @@ def register(app: typer.Typer) -> None:
         init: Annotated[Path | None, typer.Option(
             "--init", help="fine-tune this trained policy (RUN) instead of starting afresh, "
             "e.g. on `tactar export --interventions-only` data")] = None,
+        select_rollouts: SelectRolloutsOpt = 0,
+        select_every: SelectEveryOpt = 25,
+        select_seed: Annotated[int, typer.Option(
+            help="first seed of the check episodes (apart from the demonstrations' and tactar "
+                 "eval's)")] = 500,
+        select_variation: Annotated[str, typer.Option(
+            help="perturbation of the check episodes")] = "none",
+        select_task: Annotated[str | None, typer.Option(
+            help="simulated task of the checks [default: the dataset's]")] = None,
         as_json: JsonOpt = False,
     ) -> None:
         """Train a Reactive Diffusion Policy (tokenizer, then latent diffusion) on a zarr export,
@@ -95,7 +109,14 @@ def register(app: typer.Typer) -> None:
         Writes RUN/policy.pt, RUN/training.json (figures) and RUN/training.png (curves).
         """
         from tactar.errors import ConfigError
-        from tactar.policy import TCP_OBS, ModelConfig, TrainConfig, WindowSpec, train_rdp
+        from tactar.policy import (
+            TCP_OBS,
+            ModelConfig,
+            RolloutSelection,
+            TrainConfig,
+            WindowSpec,
+            train_rdp,
+        )
 
         if trajectory not in ("relative", "absolute"):
             raise ConfigError(f"unknown trajectory {trajectory!r}; use relative or absolute")
@@ -114,6 +135,9 @@ def register(app: typer.Typer) -> None:
             diffusion_epochs=diffusion_epochs, batch_size=batch_size, val_episodes=val_episodes,
             tokenizer_candidates=tokenizer_candidates, seed=seed, device=device,
             resume_every_s=resume_every_s, init=init,
+            selection=RolloutSelection(episodes=select_rollouts, every_epochs=select_every,
+                                       seed=select_seed, variation=select_variation,
+                                       task=select_task),
         )
         r = train_rdp(cfg)
         if os.environ.get("RANK", "0") != "0":
@@ -126,6 +150,9 @@ def register(app: typer.Typer) -> None:
             typer.echo(f"tokenizer candidate {c['candidate']}: lost contact "
                        f"{c['lost_contact_mm']:+.1f} mm (> 0 retracts), L1 {c['l1']:.4f} "
                        f"({c['l1_on']}){'  <- chosen' if c.get('chosen') else ''}")
+        for c in r.rollout_checks:
+            typer.echo(f"rollout check, epoch {c['epoch']}: score {c['mean_score']:.2f} "
+                       f"{c['scores']}{'  <- kept' if c['epoch'] == r.selected_epoch else ''}")
         typer.echo(
             f"{r.checkpoint}: {r.episodes} episodes, {r.windows} windows, "
             f"{r.tokenizer_steps}+{r.diffusion_steps} steps in {r.seconds:.1f} s; "

@@ -30,6 +30,7 @@ from tactar.policy._policy import (
 )
 from tactar.policy._reactivity import FeedbackResponse, feedback_response
 from tactar.policy._runner import PolicyRunner, RunnerConfig, SensorReadings
+from tactar.policy._selection import RolloutSelection, choose_checked
 from tactar.policy._sim_eval import EvalConfig, EvalResult, evaluate_in_sim
 from tactar.policy._train import TrainConfig, TrainResult, choose_tokenizer, train_rdp
 
@@ -51,12 +52,14 @@ __all__ = [
     "PolicyRunner",
     "RDPModel",
     "RDPPolicy",
+    "RolloutSelection",
     "RunnerConfig",
     "SensorReadings",
     "TrainConfig",
     "TrainResult",
     "WindowSpec",
     "build_model",
+    "choose_checked",
     "choose_tokenizer",
     "evaluate_in_sim",
     "feedback_response",

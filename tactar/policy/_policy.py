@@ -413,6 +413,23 @@ class RDPPolicy:
                 out[arm].append(pose[:3])
         return {arm: np.asarray(v, np.float32) for arm, v in out.items()}
 
+    def as_installed(self, preview: dict[str, NDArray[np.float32]], skipped: int,
+                     ) -> dict[str, NDArray[np.float32]]:
+        """``preview`` (:meth:`preview` of the plan just installed with ``skip=skipped``) as
+        it will be executed: shifted by the rebase offset that fades out from its first
+        executed action, so that what the page shows starts at the arm, as the arm does."""
+        rebase = self._rebase
+        if rebase is None:
+            return preview
+        out = dict(preview)
+        for arm, offset in rebase.offset.items():
+            if arm not in preview:
+                continue
+            j = np.arange(len(preview[arm])) - skipped - rebase.done
+            share = np.clip(1.0 - j / rebase.steps, 0.0, 1.0).astype(np.float32)
+            out[arm] = preview[arm] + share[:, None] * offset
+        return out
+
     @property
     def steps_left(self) -> int:
         """Actions left in the current chunk (0 before the first plan)."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -49,6 +50,7 @@ from tactar.policy._reactivity import (
     tokenizer_response,
     window_force,
 )
+from tactar.policy._selection import RolloutSelection, choose_checked, run_check
 from tactar.policy._tokenizer import AsymmetricTokenizer
 from tactar.schema import Key, dataset_key
 
@@ -83,6 +85,8 @@ class TrainConfig:
             instead of starting from random weights: its networks, window, normalisers and
             tactile PCA are kept (the dataset must have its keys), e.g. on the operator's
             corrections (``tactar export --interventions-only``).
+        selection: rollout checks in stage 2 that choose the slow policy's weights
+            (:class:`RolloutSelection`; off by default).
     """
 
     dataset: Path
@@ -107,6 +111,7 @@ class TrainConfig:
     progress: bool = True
     resume_every_s: float = 60.0
     init: Path | None = None
+    selection: RolloutSelection = field(default_factory=RolloutSelection)
 
     def __post_init__(self) -> None:
         for name in ("tokenizer_epochs", "diffusion_epochs"):
@@ -157,6 +162,10 @@ class TrainResult:
     val_position_error_mm: float | None = None
     tokenizer_selection: list[dict[str, Any]] = field(default_factory=list)
     """One entry per tokenizer candidate (``TrainConfig.tokenizer_candidates`` > 1)."""
+    rollout_checks: list[dict[str, Any]] = field(default_factory=list)
+    """One entry per rollout check of stage 2 (``TrainConfig.selection``): epoch, scores."""
+    selected_epoch: int | None = None
+    """The stage-2 epoch whose weights were kept (None: no checks, the last)."""
     curves: dict[str, list[float]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -185,8 +194,11 @@ def _subset(w: Windows, mask: np.ndarray) -> Windows:
                    w.feedback[mask], w.episode[mask])
 
 
-def _schedule(opt: torch.optim.Optimizer, total: int, warmup: int) -> Callable[[int], None]:
-    base = [g["lr"] for g in opt.param_groups]
+def _schedule(opt: torch.optim.Optimizer, lr: float, total: int, warmup: int,
+              ) -> Callable[[int], None]:
+    """Warm-up then cosine decay from ``lr``, given explicitly: an optimizer state loaded on
+    resume holds the scheduled rate of its step, not the base."""
+    base = [lr for _ in opt.param_groups]
 
     def set_step(step: int) -> None:
         if step < warmup:
@@ -244,6 +256,8 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
             f"{config.dataset}: no meta/pca for {', '.join(missing_pca)}; re-export it with "
             "this tactar version so the policy can embed live marker flow the same way"
         )
+    check_task = (config.selection.resolved_task(_main_task(replay.attrs))
+                  if config.selection.enabled else None)
     window = init[1].window if init else config.window.resolved(bool(features.cameras))
     if window.anchor is not None and not window.relative:
         raise ConfigError(f"actions anchored at {window.anchor!r} need the relative trajectory; "
@@ -308,7 +322,11 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
             save_checkpoint(ckpt, model, meta)
     latents = _encode_all(model, train_n, device)
 
-    ema = _train_diffusion(model, train_n, latents, meta, run)
+    ema = _train_diffusion(model, train_n, latents, meta, run, check_task, out)
+    if run.checks:
+        chosen = choose_checked(run.checks)
+        meta.training["selected_epoch"] = run.checks[chosen]["epoch"]
+        ema = run.best or ema  # None on a process other than the first: its weights unused
     model.diffusion.load_state_dict(ema["diffusion"])
     model.cameras.load_state_dict(ema["cameras"])
     model.eval()
@@ -318,7 +336,8 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
         tokenizer_steps=run.steps["tokenizer"], diffusion_steps=run.steps["diffusion"],
         tokenizer_l1=_mean_tail(run.curves["tokenizer_l1"]),
         diffusion_loss=_mean_tail(run.curves["diffusion_loss"]),
-        tokenizer_selection=run.candidates, curves=run.curves,
+        tokenizer_selection=run.candidates, rollout_checks=run.checks,
+        selected_epoch=meta.training.get("selected_epoch"), curves=run.curves,
     )
     if dist.main:
         save_checkpoint(ckpt, model, meta)
@@ -326,7 +345,7 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
             result.val_tokenizer_l1, result.val_position_error_mm = _validate(
                 model, meta, val_n, config, device)
         (out / "training.json").write_text(json.dumps(result.to_dict(), indent=1))
-        _plot(run.curves, out / "training.png")
+        _plot(run.curves, out / "training.png", run.checks)
         run.finished()
     dist.barrier()
     return result
@@ -378,6 +397,10 @@ class _Run:
         self.candidates: list[dict[str, Any]] = []
         """The probe and accuracy of each finished candidate."""
         self.ema: dict[str, Any] | None = None
+        self.checks: list[dict[str, Any]] = []
+        """The rollout checks of stage 2 so far (``TrainConfig.selection``)."""
+        self.best: dict[str, Any] | None = None
+        """The EMA weights of the best check so far (the first process only)."""
         self.resumed_seconds = 0.0
         self._t0 = time.perf_counter()
         self._saved = time.perf_counter()
@@ -405,6 +428,8 @@ class _Run:
         self.optimizer, self.ema = blob["optimizer"], blob.get("ema")
         self.candidate = int(blob.get("candidate", 0))
         self.candidates = json.loads(blob.get("candidates", "[]"))
+        self.checks = json.loads(blob.get("checks", "[]"))
+        self.best = blob.get("best")
         self.rng.bit_generator.state = json.loads(blob["rng"])
         self.noise.set_state(blob["noise"])
         self.resumed_seconds = float(blob["seconds"])
@@ -424,6 +449,7 @@ class _Run:
             "model": model.state_dict(), "meta": meta.to_json(),
             "optimizer": optimizer.state_dict(), "ema": ema,
             "candidate": self.candidate, "candidates": json.dumps(self.candidates),
+            "checks": json.dumps(self.checks), "best": self.best,
             "rng": json.dumps(self.rng.bit_generator.state), "noise": self.noise.get_state(),
             "seconds": self.resumed_seconds + now - self._t0,
         }
@@ -464,7 +490,7 @@ def _train_tokenizer(model: RDPModel, w: Windows, meta: PolicyMeta, run: _Run) -
     per_epoch = math.ceil(len(w) / cfg.batch_size)
     total = per_epoch * cfg.tokenizer_epochs
     done = run.candidate * total  # the steps of the candidates before this one
-    set_lr = _schedule(opt, total, warmup=min(100, total // 10 + 1))
+    set_lr = _schedule(opt, cfg.tokenizer_lr, total, warmup=min(100, total // 10 + 1))
     c = tok.config
     tok.train()
     desc = "stage 1/2 tokenizer"
@@ -639,7 +665,7 @@ def _encode_all(model: RDPModel, w: Windows, device: str) -> np.ndarray:
 
 
 def _train_diffusion(model: RDPModel, w: Windows, latents: np.ndarray, meta: PolicyMeta,
-                     run: _Run) -> dict[str, Any]:
+                     run: _Run, check_task: str | None, out: Path) -> dict[str, Any]:
     cfg, dist = run.cfg, run.dist
     z_all = (latents - meta.latent_mean) / meta.latent_std
     params = [*model.diffusion.parameters(), *model.cameras.parameters()]
@@ -655,7 +681,7 @@ def _train_diffusion(model: RDPModel, w: Windows, latents: np.ndarray, meta: Pol
         run.ema = None
     per_epoch = math.ceil(len(w) / cfg.batch_size)
     total = per_epoch * cfg.diffusion_epochs
-    set_lr = _schedule(opt, total, warmup=min(500, total // 10 + 1))
+    set_lr = _schedule(opt, cfg.diffusion_lr, total, warmup=min(500, total // 10 + 1))
     shape = z_all.shape[1:]
     train_steps = model.diffusion.config.train_steps
     model.diffusion.train()
@@ -687,8 +713,27 @@ def _train_diffusion(model: RDPModel, w: Windows, latents: np.ndarray, meta: Pol
             run.curves["diffusion_loss"].append(float(np.mean(epoch)))
             bar.set_postfix(loss=f"{run.curves['diffusion_loss'][-1]:.4f}")
             run.epoch += 1
+            if check_task is not None and dist.main and cfg.selection.due(
+                    run.epoch, cfg.diffusion_epochs):
+                _check(model, meta, ema, run, check_task, out, bar)
             run.save(model, meta, opt, ema)
     return {**ema, "steps": run.steps["diffusion"]}
+
+
+def _check(model: RDPModel, meta: PolicyMeta, ema: dict[str, Any], run: _Run, task: str,
+           out: Path, bar: Any) -> None:
+    """One rollout check of the EMA weights; the best so far is kept in ``run.best``."""
+    sel = run.cfg.selection
+    check = {"epoch": run.epoch, **run_check(model, meta, ema, sel, task,
+                                             out / "rollout-check.pt", run.dist.device)}
+    run.checks.append(check)
+    best = choose_checked(run.checks) == len(run.checks) - 1
+    if best:
+        run.best = copy.deepcopy({k: ema[k] for k in ("diffusion", "cameras")})
+    bar.write(f"rollout check, epoch {run.epoch}: {task} ({sel.variation}, seeds {sel.seed}-"
+              f"{sel.seed + sel.episodes - 1}) score {check['mean_score']:.2f}, peak force "
+              f"{check['max_force_n']:.0f} N{'  <- best so far' if best else ''}",
+              file=sys.stderr)
 
 
 @torch.no_grad()
@@ -723,7 +768,8 @@ def _validate(model: RDPModel, meta: PolicyMeta, w: Windows, cfg: TrainConfig, d
     return l1, float(np.mean(err) * 1000.0)
 
 
-def _plot(curves: dict[str, list[float]], path: Path) -> None:
+def _plot(curves: dict[str, list[float]], path: Path,
+          checks: list[dict[str, Any]] | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -740,6 +786,12 @@ def _plot(curves: dict[str, list[float]], path: Path) -> None:
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("epoch")
         ax.grid(alpha=0.3)
+    if checks:  # the rollout checks beside the loss they did not follow
+        score = axes[1].twinx()
+        score.plot([c["epoch"] for c in checks], [c["mean_score"] for c in checks], "o-",
+                   color="tab:green", label="rollout score")
+        score.set_ylim(-0.05, 1.05)
+        score.set_ylabel("rollout score", color="tab:green", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

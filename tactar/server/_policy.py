@@ -391,7 +391,7 @@ class LivePolicy:
         self.stats.plan_ms.append(result.ms)
         self.stats.plan_times_s.append(time.monotonic())
         self._plan_index += 1
-        self._publish_plan(result.preview, late)
+        self._publish_plan(self.policy.as_installed(result.preview, late), late)
 
     def _commanded(self) -> dict[str, NDArray[np.float32]]:
         """Each policy-driven arm's commanded position (its held or last target; the

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.conftest import REPO, kill_when, tactar_command
+from tests.conftest import REPO, kill_when, saved_run_state, tactar_command
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
@@ -68,9 +68,10 @@ def test_an_interrupted_training_resumes_where_it_stopped(wipe_zarr: Path,
     proc = subprocess.Popen([*tactar_command(), "train", str(wipe_zarr), "--out", str(run),
                              *args], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    # stage 1 done, stage 2 under way
-    kill_when(proc, lambda: (run / "resume.pt").is_file() and (run / "policy.pt").is_file())
-    assert (run / "resume.pt").is_file() and not (run / "training.json").exists()
+    # stage 1 done, stage 2 some epochs in (its optimizer state and learning rate saved)
+    kill_when(proc, lambda: saved_run_state(run).get("stage") == "diffusion"
+              and saved_run_state(run)["epoch"] >= 4)
+    assert saved_run_state(run)["epoch"] < 12 and not (run / "training.json").exists()
     again = subprocess.run([*tactar_command(), "train", str(wipe_zarr), "--out", str(run),
                             *args], capture_output=True, text=True, env=env, timeout=300)
     assert again.returncode == 0, again.stderr

@@ -156,6 +156,21 @@ def test_tokenizer_candidates_go_to_the_variants_the_probe_can_read(tmp_path: Pa
     assert "tcp_obs" not in _training_key("wipe", "dp", LearningLoad())
 
 
+def test_rollout_checks_go_to_every_variant_alike(tmp_path: Path) -> None:
+    """--select-rollouts reaches every variant, DP included (the baseline chosen the same
+    way), on the task of its cell, and a run folder made without it is another training."""
+    from tactar.bench.learning import VARIANTS, LearningLoad, _training_key, train_config
+
+    load = LearningLoad(select_rollouts=6, select_every=40)
+    for v in VARIANTS:
+        sel = train_config("peel", v, tmp_path / "d.zarr", tmp_path / v, load).selection
+        assert (sel.episodes, sel.every_epochs, sel.task, sel.seed) == (6, 40, "peel", 500), v
+    assert not train_config("wipe", "dp", tmp_path / "d.zarr", tmp_path / "x",
+                            LearningLoad()).selection.enabled
+    assert _training_key("wipe", "dp", load)["select_rollouts"] == 6
+    assert "select_rollouts" not in _training_key("wipe", "dp", LearningLoad())
+
+
 def test_an_anchor_within_a_distance_reaches_every_relative_variant(tmp_path: Path) -> None:
     """``--anchors wipe=vase@0.18``: every variant with relative actions (DP too) is anchored
     at the vase within 0.18 m of it; the absolute ablation is not; malformed distances stop."""

@@ -145,10 +145,15 @@ def test_a_rebased_chunk_starts_at_the_last_commanded_position(trained: TrainRes
     policy.install(new, skip=skip, rebase=steps)
     offset = last[:3] - as_sampled[0][0][:3]
     assert np.linalg.norm(offset) > 1e-3  # the two chunks disagree (else this shows nothing)
+    preview = policy.preview(new)["main"]
+    shown = policy.as_installed({"main": preview}, skip)["main"]  # what the page draws
+    np.testing.assert_allclose(preview[skip: skip + steps + 2],
+                               [a[0][:3] for a in as_sampled], atol=1e-5)
     for k in range(steps + 2):
         pose, width = policy.act(later)["main"]
         share = max(0.0, 1 - k / steps)
         np.testing.assert_allclose(pose[:3], as_sampled[k][0][:3] + share * offset, atol=1e-6)
+        np.testing.assert_allclose(shown[skip + k], pose[:3], atol=1e-5)  # drawn as driven
         np.testing.assert_array_equal(pose[3:], as_sampled[k][0][3:])  # rotation untouched
         assert width == as_sampled[k][1]
         if k == 0:
