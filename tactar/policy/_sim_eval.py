@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from tactar.errors import ConfigError, InputError
 from tactar.geometry import Transform
+from tactar.policy._data import FeatureSpec
 from tactar.policy._policy import RDPPolicy
 from tactar.policy._runner import PolicyRunner, RunnerConfig, RunnerStats
 from tactar.schema import Key, names_with
@@ -129,7 +130,6 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
     from tqdm import tqdm
 
     import tactar.sim  # noqa: F401  - sets MUJOCO_GL before mujoco loads
-    from tactar.record import stream_names
     from tactar.sim import open_episode
 
     policy = RDPPolicy.load(config.checkpoint, device=config.device)
@@ -147,12 +147,7 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
                           tactile=bool(f.sensors), tactile_images=False,
                           cameras=bool(f.cameras), camera_size=(320, 240),
                           camera_fps=30.0) as ep:
-            sensors, cameras = stream_names(ep)
-            absent = [s for s in f.sensors if s not in sensors]
-            absent += [c for c in names_with(f.cameras, Key.IMAGE) if c not in cameras]
-            if absent:
-                raise InputError(f"the {task} scene has no {', '.join(absent)} "
-                                 "that the policy was trained with")
+            sensors, cameras = _scene_streams(ep, f, task)
             policy.reset()
             policy.generator.manual_seed(seed)  # one seed, one rollout, whatever ran before
             readings = _SimReadings(sensors, cameras, ep.task)
@@ -163,6 +158,35 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
     return EvalResult(task=task, variation=config.variation, episodes=scores,
                       plan_ms_p50=_percentile(plan_ms, 50), act_ms_p50=_percentile(act_ms, 50),
                       plan_ms_p99=_percentile(plan_ms, 99), act_ms_p99=_percentile(act_ms, 99))
+
+
+def _scene_streams(ep: Any, f: FeatureSpec, task: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The episode's pads and cameras by recorded name; an error naming what the policy
+    observes and the scene lacks."""
+    from tactar.record import stream_names
+
+    sensors, cameras = stream_names(ep)
+    absent = [s for s in f.sensors if s not in sensors]
+    absent += [c for c in names_with(f.cameras, Key.IMAGE) if c not in cameras]
+    absent += [f"arm {a}" for a in f.arms if a not in ep.robot.arm_names]
+    poses = ep.task.object_poses()
+    absent += [f"tracked {o}" for o in f.objects if o not in poses]
+    if absent:
+        raise InputError(f"the {task} scene has no {', '.join(absent)} "
+                         "that the policy observes")
+    return sensors, cameras
+
+
+def check_scene(task: str, features: FeatureSpec) -> None:
+    """Stop before training when rollouts of ``task`` could not feed a policy that observes
+    ``features`` (a dataset from another rig, or another task's)."""
+    import tactar.sim  # noqa: F401  - sets MUJOCO_GL before mujoco loads
+    from tactar.sim import open_episode
+
+    with open_episode(task, seed=0, tactile=bool(features.sensors), tactile_images=False,
+                      cameras=bool(features.cameras), camera_size=(320, 240),
+                      camera_fps=30.0) as ep:
+        _scene_streams(ep, features, task)
 
 
 class _PolicyDriver:

@@ -51,6 +51,7 @@ from tactar.policy._reactivity import (
     window_force,
 )
 from tactar.policy._selection import RolloutSelection, choose_checked, run_check
+from tactar.policy._sim_eval import check_scene
 from tactar.policy._tokenizer import AsymmetricTokenizer
 from tactar.schema import Key, dataset_key
 
@@ -258,6 +259,8 @@ def _train(config: TrainConfig, dist: Dist) -> TrainResult:
         )
     check_task = (config.selection.resolved_task(_main_task(replay.attrs))
                   if config.selection.enabled else None)
+    if check_task is not None:
+        check_scene(check_task, features)  # the checks can feed this policy: before training
     window = init[1].window if init else config.window.resolved(bool(features.cameras))
     if window.anchor is not None and not window.relative:
         raise ConfigError(f"actions anchored at {window.anchor!r} need the relative trajectory; "

@@ -71,11 +71,13 @@ def test_the_best_check_wins_the_later_on_a_tie() -> None:
         choose_checked([])
 
 
-@pytest.mark.parametrize("case", ["task", "variation", "episodes", "every"])
+@pytest.mark.parametrize("case", ["task", "scene", "variation", "episodes", "every"])
 def test_checks_that_cannot_run_are_one_line_before_training(wipe_zarr: Path, tmp_path: Path,
                                                               case: str) -> None:
     extra, expected = {
         "task": (["--select-task", "juggle"], "'juggle' is not a simulated task"),
+        # lift's scene has no gel pads and no arm called main: its rollouts cannot feed it
+        "scene": (["--select-task", "lift"], "the lift scene has no main_gelsight_mini"),
         "variation": (["--select-variation", "sideways"], "unknown --select-variation"),
         "episodes": (["--select-rollouts", "-1"], "--select-rollouts must be >= 0"),
         "every": (["--select-every", "0"], "--select-every must be >= 1"),
