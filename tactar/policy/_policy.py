@@ -425,9 +425,8 @@ class RDPPolicy:
         for arm, offset in rebase.offset.items():
             if arm not in preview:
                 continue
-            j = np.arange(len(preview[arm])) - skipped - rebase.done
-            share = np.clip(1.0 - j / rebase.steps, 0.0, 1.0).astype(np.float32)
-            out[arm] = preview[arm] + share[:, None] * offset
+            share = rebase.share(np.arange(len(preview[arm])) - skipped - rebase.done)
+            out[arm] = preview[arm] + share[:, None].astype(np.float32) * offset
         return out
 
     @property
@@ -460,7 +459,7 @@ class RDPPolicy:
                        for arm, (pose, width) in targets.items()}
         rebase = self._rebase
         if rebase is not None:
-            share = 1.0 - rebase.done / rebase.steps  # 1 at the chunk's first action
+            share = float(rebase.share(rebase.done))  # 1 at the chunk's first action
             rebase.done += 1
             if rebase.done >= rebase.steps:
                 self._rebase = None
@@ -541,6 +540,11 @@ class _Rebase:
     offset: dict[str, NDArray[np.float32]]
     steps: int
     done: int = 0
+
+    def share(self, k: Any) -> Any:
+        """The part of the offset still added at the chunk's ``k``-th executed action (0:
+        its first; all of it before, none from ``steps`` on); ``k`` may be an array."""
+        return np.clip(1.0 - np.asarray(k, np.float64) / self.steps, 0.0, 1.0)
 
 
 def _shifted(pose: NDArray[np.float32], dp: NDArray[np.float32]) -> NDArray[np.float32]:

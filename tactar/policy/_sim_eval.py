@@ -129,9 +129,6 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
     """Run ``config.episodes`` episodes and score them."""
     from tqdm import tqdm
 
-    import tactar.sim  # noqa: F401  - sets MUJOCO_GL before mujoco loads
-    from tactar.sim import open_episode
-
     policy = RDPPolicy.load(config.checkpoint, device=config.device)
     task = config.task or _training_task(policy)
     if task is None:
@@ -143,10 +140,7 @@ def evaluate_in_sim(config: EvalConfig) -> EvalResult:
     for k in tqdm(range(config.episodes), desc=f"eval {task}", unit="episode",
                   disable=not config.progress):
         seed = config.seed + k
-        with open_episode(task, variation=config.variation, seed=seed,
-                          tactile=bool(f.sensors), tactile_images=False,
-                          cameras=bool(f.cameras), camera_size=(320, 240),
-                          camera_fps=30.0) as ep:
+        with _policy_episode(task, f, variation=config.variation, seed=seed) as ep:
             sensors, cameras = _scene_streams(ep, f, task)
             policy.reset()
             policy.generator.manual_seed(seed)  # one seed, one rollout, whatever ran before
@@ -177,15 +171,22 @@ def _scene_streams(ep: Any, f: FeatureSpec, task: str) -> tuple[dict[str, Any], 
     return sensors, cameras
 
 
-def check_scene(task: str, features: FeatureSpec) -> None:
-    """Stop before training when rollouts of ``task`` could not feed a policy that observes
-    ``features`` (a dataset from another rig, or another task's)."""
+def _policy_episode(task: str, f: FeatureSpec, *, variation: str = "none", seed: int = 0,
+                    ) -> Any:
+    """A simulated episode with the pads' marker flow and the cameras a policy observing
+    ``f`` reads (the renders the demonstrations were recorded with)."""
     import tactar.sim  # noqa: F401  - sets MUJOCO_GL before mujoco loads
     from tactar.sim import open_episode
 
-    with open_episode(task, seed=0, tactile=bool(features.sensors), tactile_images=False,
-                      cameras=bool(features.cameras), camera_size=(320, 240),
-                      camera_fps=30.0) as ep:
+    return open_episode(task, variation=variation, seed=seed, tactile=bool(f.sensors),
+                        tactile_images=False, cameras=bool(f.cameras), camera_size=(320, 240),
+                        camera_fps=30.0)
+
+
+def check_scene(task: str, features: FeatureSpec) -> None:
+    """Stop before training when rollouts of ``task`` could not feed a policy that observes
+    ``features`` (a dataset from another rig, or another task's)."""
+    with _policy_episode(task, features) as ep:
         _scene_streams(ep, features, task)
 
 
