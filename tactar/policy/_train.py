@@ -485,8 +485,7 @@ def _train_tokenizer(model: RDPModel, w: Windows, meta: PolicyMeta, run: _Run) -
     assert tok is not None
     feedback = cfg.model.uses_feedback
     train = dist.wrap(_TokenizerLoss(tok))
-    opt = torch.optim.AdamW(tok.parameters(), lr=cfg.tokenizer_lr,
-                            weight_decay=cfg.tokenizer_weight_decay)
+    opt = _adamw(tok.parameters(), cfg.tokenizer_lr, cfg.tokenizer_weight_decay)
     if run.optimizer is not None:
         opt.load_state_dict(run.optimizer)
         run.optimizer = None
@@ -673,7 +672,7 @@ def _train_diffusion(model: RDPModel, w: Windows, latents: np.ndarray, meta: Pol
     z_all = (latents - meta.latent_mean) / meta.latent_std
     params = [*model.diffusion.parameters(), *model.cameras.parameters()]
     train = dist.wrap(_SlowPolicyLoss(model))
-    opt = torch.optim.AdamW(params, lr=cfg.diffusion_lr, weight_decay=cfg.diffusion_weight_decay)
+    opt = _adamw(params, cfg.diffusion_lr, cfg.diffusion_weight_decay)
     ema: dict[str, Any] = {"diffusion": copy.deepcopy(model.diffusion.state_dict()),
                            "cameras": copy.deepcopy(model.cameras.state_dict())}
     if run.optimizer is not None:
@@ -739,13 +738,22 @@ def _check(model: RDPModel, meta: PolicyMeta, ema: dict[str, Any], run: _Run, ta
               file=sys.stderr)
 
 
+def _adamw(params: Any, lr: float, weight_decay: float) -> torch.optim.AdamW:
+    """AdamW over all tensors at once: on a CPU torch defaults to one tensor at a time,
+    about twice as slow for the same (bit for bit) update."""
+    return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, foreach=True)
+
+
 @torch.no_grad()
 def _ema_update(avg: dict[str, Tensor], new: dict[str, Tensor], decay: float) -> None:
+    floats = [k for k, v in new.items() if v.dtype.is_floating_point]
     for k, v in new.items():
-        if v.dtype.is_floating_point:
-            avg[k].mul_(decay).add_(v.detach(), alpha=1 - decay)
-        else:
+        if not v.dtype.is_floating_point:
             avg[k].copy_(v)
+    if floats:  # one call over every tensor (the same arithmetic as one mul_ and add_ each)
+        averaged = [avg[k] for k in floats]
+        torch._foreach_mul_(averaged, decay)
+        torch._foreach_add_(averaged, [new[k].detach() for k in floats], alpha=1 - decay)
 
 
 @torch.no_grad()

@@ -352,3 +352,32 @@ def test_latent_diffusion_rejects_bad_input() -> None:
         DiffusionConfig(latent_steps=8, latent_dim=4, cond_dim=4, beta_schedule="cubic")
     with pytest.raises(ValueError):
         DiffusionConfig(latent_steps=8, latent_dim=4, cond_dim=4, inference_steps=200)
+
+
+def test_the_training_update_over_all_tensors_at_once_is_the_one_at_a_time_update() -> None:
+    """`tactar train` steps AdamW and the EMA over every tensor in one call (faster on a
+    CPU); the weights must be those of the plain per-tensor update, bit for bit, so that a
+    training's figures reproduce."""
+    from tactar.policy._train import _adamw, _ema_update
+
+    nets = [ConditionalUnet1D(2, 3, (8, 16), kernel_size=3, step_embed_dim=8) for _ in range(2)]
+    nets[1].load_state_dict(nets[0].state_dict())
+    opts = [_adamw(nets[0].parameters(), 1e-3, 1e-2),
+            torch.optim.AdamW(nets[1].parameters(), lr=1e-3, weight_decay=1e-2, foreach=False)]
+    averages = [{k: v.clone() for k, v in net.state_dict().items()} for net in nets]
+    x, k, cond = torch.randn(4, 8, 2), torch.randint(0, 100, (4,)), torch.randn(4, 3)
+    for _ in range(5):
+        for net, opt, avg in zip(nets, opts, averages, strict=True):
+            opt.zero_grad()
+            net(x, k, cond).square().mean().backward()
+            opt.step()
+            if avg is averages[0]:
+                _ema_update(avg, net.state_dict(), 0.9)
+            else:  # the EMA's formula, one tensor at a time
+                for name, v in net.state_dict().items():
+                    avg[name].mul_(0.9).add_(v, alpha=0.1)
+    for name, v in nets[0].state_dict().items():
+        assert torch.equal(v, nets[1].state_dict()[name]), name
+        assert torch.equal(averages[0][name], averages[1][name]), name
+    moved = max((averages[0][n] - v).abs().max().item() for n, v in nets[0].state_dict().items())
+    assert moved > 0  # the average lags the weights: it was updated, not copied
