@@ -26,7 +26,6 @@ from tactar.policy import (
     WindowSpec,
     build_model,
 )
-from tactar.policy._train import _adamw as adamw
 from tactar.schema import Key, dataset_key, stream_name
 
 
@@ -140,7 +139,7 @@ def _train_speed(model: Any, meta: PolicyMeta, steps: int, device: str) -> dict[
     for stage in ("tokenizer", "diffusion"):
         params = list(model.tokenizer.parameters()) if stage == "tokenizer" else \
             [*model.diffusion.parameters(), *model.cameras.parameters()]
-        opt = adamw(params, 1e-4, 1e-2)  # as tactar train steps
+        opt = torch.optim.AdamW(params, lr=1e-4, foreach=True)  # as tactar train steps it
         t0 = 0.0
         for i in range(steps + 2):
             if i == 2:
