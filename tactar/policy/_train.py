@@ -746,9 +746,11 @@ def _adamw(params: Any, lr: float, weight_decay: float) -> torch.optim.AdamW:
 
 @torch.no_grad()
 def _ema_update(avg: dict[str, Tensor], new: dict[str, Tensor], decay: float) -> None:
-    floats = [k for k, v in new.items() if v.dtype.is_floating_point]
+    floats = []
     for k, v in new.items():
-        if not v.dtype.is_floating_point:
+        if v.dtype.is_floating_point:
+            floats.append(k)
+        else:
             avg[k].copy_(v)
     if floats:  # one call over every tensor (the same arithmetic as one mul_ and add_ each)
         averaged = [avg[k] for k in floats]
