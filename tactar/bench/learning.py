@@ -75,6 +75,8 @@ class LearningLoad:
             them the data shows the expert following the object when it moves in contact.
         push_m: DART-style pushes of the expert's targets (``tactar record --push``).
         push_in_contact: "any", "across" or "along" (``tactar record --push-in-contact``).
+        push_lift_m: with "along", pushes off a pressed surface lift the arm by up to this
+            much (``tactar record --push-lift``); 0: as long as the others.
         placement: "random" (each demonstration's objects placed from its seed) or
             "stratified" (the demonstrations cover the placement ranges evenly:
             ``tactar record --placement stratified``); the evaluation seeds are random.
@@ -105,6 +107,7 @@ class LearningLoad:
     demo_variations: tuple[str, ...] = ("none",)
     push_m: float = 0.008
     push_in_contact: str = "any"
+    push_lift_m: float = 0.0
     placement: str = "random"
     seeds: int = 10
     variants: tuple[str, ...] = tuple(VARIANTS)
@@ -161,6 +164,7 @@ def _recording_key(load: LearningLoad) -> dict[str, Any]:
     return {"demos": load.demos, "demo_variations": load.demo_variations,
             "push_m": load.push_m, "push_in_contact": load.push_in_contact,
             "cameras": load.cameras,
+            **({"push_lift_m": load.push_lift_m} if load.push_lift_m else {}),
             **({"placement": load.placement} if load.placement != "random" else {})}
 
 
@@ -197,7 +201,7 @@ def _demos(task: str, load: LearningLoad, folder: Path) -> Path:
             task=task, episodes=1, seed=seed, out_dir=rec,
             variation=load.demo_variations[seed % len(load.demo_variations)],
             cameras=load.cameras, tactile_images=False, push_m=load.push_m,
-            push_in_contact=load.push_in_contact,
+            push_in_contact=load.push_in_contact, push_lift_m=load.push_lift_m,
             placements=None if design is None else (design[seed],)))
     return rec
 
@@ -298,7 +302,9 @@ def _markdown(table: dict[str, dict[str, dict[str, _Cell]]], trained: dict[str, 
     if load.push_m:
         how.append(f"pushed by up to {load.push_m * 1000:g} mm"
                    + {"across": ", only across the tool in contact",
-                      "along": ", only along the tool in contact"}.get(load.push_in_contact, ""))
+                      "along": ", only along the tool in contact"}.get(load.push_in_contact, "")
+                   + (f", lifting it off by up to {load.push_lift_m * 1000:g} mm"
+                      if load.push_lift_m else ""))
     lines = [f"Mean +- std of the task score over {load.seeds} unseen seeds (1000 and up); "
              f"{load.demos} scripted demonstrations per task"
              + (f" ({'; '.join(how)})" if how else "") + ", "

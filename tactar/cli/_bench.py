@@ -124,6 +124,9 @@ def register(app: typer.Typer) -> None:
         push_in_contact: Annotated[str, typer.Option(
             help="any; across: no push along the pressing tool's axis; along: in contact, "
                  "pushes only along it")] = "any",
+        push_lift: Annotated[float, typer.Option(
+            help="with --push-in-contact along: pushes off a pressed surface lift the arm "
+                 "by up to this many m (tactar record --push-lift)")] = 0.0,
         placement: Annotated[str, typer.Option(
             help="random: each demonstration's objects placed from its seed; stratified: "
                  "the demonstrations cover the placement ranges evenly (tactar record "
@@ -177,7 +180,7 @@ def register(app: typer.Typer) -> None:
         load = LearningLoad(
             tasks=split(tasks), out=Path(out), demos=demos, push_m=push, seeds=seeds,
             demo_variations=split(demo_variations),
-            push_in_contact=push_in_contact, placement=placement,
+            push_in_contact=push_in_contact, push_lift_m=push_lift, placement=placement,
             variants=split(variants), variations=split(variations),
             tokenizer_epochs=tokenizer_epochs, diffusion_epochs=diffusion_epochs,
             unet_dims=tuple(int(x) for x in split(unet_dims)), cameras=cameras, tcp_obs=tcp_obs,

@@ -94,6 +94,10 @@ def register(app: typer.Typer) -> None:
             help="any; across: while the tool presses on something, no push along its "
                  "axis (into or off the surface); along: in contact, pushes only along it"),
         ] = "any",
+        push_lift: Annotated[float, typer.Option(
+            help="with --push-in-contact along: a push off a pressed surface lifts the arm "
+                 "by 0.5-1 times this many m instead (the expert finding the surface again "
+                 "from well clear of it)")] = 0.0,
         placement: Annotated[str, typer.Option(
             help="random: each episode's objects placed from its seed; stratified: the "
                  "episodes cover the task's placement ranges evenly (a Latin hypercube: one "
@@ -146,6 +150,7 @@ def register(app: typer.Typer) -> None:
                 tactile_images=tactile_images,
                 push_m=push,
                 push_in_contact=push_in_contact,
+                push_lift_m=push_lift,
                 placements=placements,
             ),
             on_episode=done,

@@ -54,6 +54,11 @@ class SimRecordConfig:
             is turned onto the tool's axis: the force changes that the arm's own motion did
             not cause, and the expert's answer to them, are what a fast policy fed the force
             can learn to react from).
+        push_lift_m: with ``push_in_contact="along"``, also lift the arm off once per
+            episode, 0.2-1.2 s after it first presses on something, by 0.5-1 times this much
+            along the tool (0: no lift): the demonstrations then show the tool well clear of
+            a surface it was pressing on, and the expert coming back down to it without
+            moving on (where a policy that lost the surface must go).
         placements: the start placement of each episode (one row per episode: unit
             coordinates of the task's ``placement_ranges``, e.g. from
             :func:`tactar.sim.tasks.stratified_placements`); None: each drawn from its seed.
@@ -76,6 +81,7 @@ class SimRecordConfig:
     push_m: float = 0.0
     push_every_s: float = 1.5
     push_in_contact: str = "any"
+    push_lift_m: float = 0.0
     placements: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
@@ -84,6 +90,11 @@ class SimRecordConfig:
         if self.push_in_contact not in PUSH_IN_CONTACT:
             raise ConfigError(f"--push-in-contact must be one of {', '.join(PUSH_IN_CONTACT)}, "
                               f"got {self.push_in_contact!r}")
+        if not (0.0 <= self.push_lift_m <= 0.08):
+            raise ConfigError(f"--push-lift must be within 0 .. 0.08 m, got {self.push_lift_m}")
+        if self.push_lift_m and (self.push_in_contact != "along" or not self.push_m):
+            raise ConfigError("--push-lift lengthens the pushes off a pressed surface: it needs "
+                              "--push and --push-in-contact along")
         if not self.push_every_s > 0:
             raise ConfigError(f"push_every_s must be > 0 s, got {self.push_every_s}")
         if self.episodes < 1:
@@ -131,6 +142,7 @@ def record_sim_episodes(
                         "seed": seed,
                         "push_m": config.push_m,
                         "push_in_contact": config.push_in_contact,
+                        "push_lift_m": config.push_lift_m,
                         # where the objects started (the task's placement_ranges' units)
                         "placement": [round(float(v), 6) for v in task.placement],
                         "placement_from": "seed" if config.placements is None else "given",
@@ -143,7 +155,8 @@ def record_sim_episodes(
                 if config.push_m > 0:
                     driven = PushedTargets(robot, max_m=config.push_m, every_s=config.push_every_s,
                                            rng=np.random.default_rng([seed, 1]),
-                                           in_contact=config.push_in_contact)
+                                           in_contact=config.push_in_contact,
+                                           lift_m=config.push_lift_m)
                 recording = RecordingRobot(driven, rec, source="expert")
                 expert = task.expert(cast("SimRobot", recording)) if config.scripted else None
                 drive = _ExpertDriver(expert, max(1, round(1.0 / (EXPERT_HZ * robot.control_dt_s))))
@@ -174,21 +187,31 @@ class PushedTargets:
     in contact, the force it reacts to). While the TCP force is above ``CONTACT_N``,
     ``in_contact="across"`` takes the part along the tool's axis out of a push, and
     ``"along"`` turns the whole push onto that axis (into or off the surface, by the sign of
-    its axial part). Everything else is passed through.
+    its axial part). With ``lift_m``, each arm is also lifted off once per episode soon
+    after it first presses on something, by 0.5-1 times ``lift_m`` along the tool's axis:
+    the demonstrations show the tool well clear of the surface mid-task and the expert's
+    target down on it. Everything else is passed through.
     """
 
     RAMP_IN_S, HOLD_S, RAMP_OUT_S = 0.15, 0.25, 0.3
+    LIFT_HOLD_S, LIFT_OUT_S = 0.4, 1.0  # let down slowly: the expert's force loop takes over
     CONTACT_N = 1.0
 
     def __init__(self, robot: Any, *, max_m: float, every_s: float,
-                 rng: np.random.Generator, in_contact: str = "any") -> None:
+                 rng: np.random.Generator, in_contact: str = "any",
+                 lift_m: float = 0.0) -> None:
         if in_contact not in PUSH_IN_CONTACT:
             raise ConfigError(f"in_contact must be one of {', '.join(PUSH_IN_CONTACT)}, "
                               f"got {in_contact!r}")
+        if lift_m and in_contact != "along":
+            raise ConfigError("lift_m needs in_contact='along'")
         self.robot, self.max_m, self.every_s, self.rng = robot, max_m, every_s, rng
-        self.in_contact = in_contact
+        self.in_contact, self.lift_m = in_contact, lift_m
         self._push: dict[str, tuple[float, np.ndarray]] = {}  # arm -> (start s, vector)
         self._next: dict[str, float] = {}
+        # its own stream: the pushes are those of the same episode without lifts
+        self._lift_rng = rng.spawn(1)[0]
+        self._lift: dict[str, tuple[float, np.ndarray]] = {}  # arm -> (start s, vector)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.robot, name)
@@ -217,9 +240,33 @@ class PushedTargets:
         self._next[arm] = t_s + float(self.rng.exponential(self.every_s))
         return np.zeros(3)
 
+    def lift(self, arm: str, t_s: float, state: Any) -> np.ndarray | None:
+        """The lift on ``arm``'s target at ``t_s`` (m, world frame), None outside one: once
+        per episode, 0.2-1.2 s after the arm first presses on something (TCP force above
+        ``CONTACT_N``), off along the tool's axis, held, then let down slowly."""
+        if arm not in self._lift:
+            if float(np.linalg.norm(state.wrench_tcp[:3])) <= self.CONTACT_N:
+                return None
+            length = float(self._lift_rng.uniform(0.5, 1.0)) * self.lift_m
+            self._lift[arm] = (t_s + float(self._lift_rng.uniform(0.2, 1.2)),
+                               -length * state.T_world_tcp.rotation[:, 2])
+        start, v = self._lift[arm]
+        age = t_s - start
+        if age < 0 or age >= self.RAMP_IN_S + self.LIFT_HOLD_S + self.LIFT_OUT_S:
+            return None
+        if age < self.RAMP_IN_S:
+            return v * (age / self.RAMP_IN_S)
+        if age < self.RAMP_IN_S + self.LIFT_HOLD_S:
+            return v
+        return v * (1.0 - (age - self.RAMP_IN_S - self.LIFT_HOLD_S) / self.LIFT_OUT_S)
+
     def set_tcp_target(self, arm: str, T_world_target: Transform) -> Transform | None:
-        push = self.offset(arm, float(self.robot.time_s))
-        if self.in_contact != "any" and push.any():
+        t_s = float(self.robot.time_s)
+        push = self.offset(arm, t_s)
+        lift = self.lift(arm, t_s, self.robot.get_state(arm)) if self.lift_m else None
+        if lift is not None:
+            push = lift  # in place of any push meanwhile
+        elif self.in_contact != "any" and push.any():
             state = self.robot.get_state(arm)
             if float(np.linalg.norm(state.wrench_tcp[:3])) > self.CONTACT_N:
                 axis = state.T_world_tcp.rotation[:, 2]  # the tool's axis, world frame

@@ -184,3 +184,78 @@ def test_an_unknown_push_in_contact_mode_is_refused() -> None:
     with pytest.raises(ConfigError, match="in_contact must be one of"):
         PushedTargets(object(), max_m=0.01, every_s=0.4, rng=np.random.default_rng(0),
                       in_contact="sideways")
+
+
+def _arm_and_commands(rec: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                          np.ndarray]:
+    """(time s, TCP position, TCP z axis, pressing force) of the arm and the commanded
+    positions at the arm's times, of the one episode in ``rec``."""
+    from tactar.geometry import quat_to_matrix
+    from tactar.record import load_episode
+
+    (path,) = sorted(rec.glob("*.mcap"))
+    ep = load_episode(path, images=False)
+    arm, cmd = ep.arms["main"], ep.commands["main"]
+    t = np.asarray(arm.time_ns, dtype=np.int64)
+    keep = ~np.isnan(np.asarray(cmd.position_m)[:, 0])
+    ct, cp = np.asarray(cmd.time_ns)[keep], np.asarray(cmd.position_m)[keep]
+    last = np.clip(np.searchsorted(ct, t, side="right") - 1, 0, len(ct) - 1)
+    axis = np.array([quat_to_matrix(q)[:, 2] for q in np.asarray(arm.quat_wxyz)])
+    return ((t - t[0]) / 1e9, np.asarray(arm.position_m), axis,
+            -np.asarray(arm.wrench_tcp)[:, 2], cp[last])
+
+
+def test_a_lift_takes_the_pressing_tool_well_clear_and_the_expert_comes_back_down(
+        tmp_path: Path) -> None:
+    """``--push-lift M``: once per episode, soon after the eraser first presses on the vase,
+    the arm is lifted off along the tool by 0.5-1 x M; the recorded commands stay the
+    expert's, on the surface (a policy that lost it learns to go back down), and the pushes
+    are those of the episode without the lift."""
+    def record(lift_m: float) -> Path:
+        rec = tmp_path / f"rec-{lift_m}"
+        record_sim_episodes(SimRecordConfig(
+            task="wipe", episodes=1, out_dir=rec, seed=6, cameras=False, tactile_images=False,
+            push_m=0.008, push_in_contact="along", push_lift_m=lift_m))
+        return rec
+
+    runs = {lift: _arm_and_commands(record(lift)) for lift in (0.0, 0.06)}
+    behind = {}  # how far the TCP is behind its command along the tool (off the surface: > 0)
+    for lift, (_t, tcp, axis, _force, cmd) in runs.items():
+        behind[lift] = np.einsum("ij,ij->i", cmd - tcp, axis)
+    t0, tcp0, _, force0, _ = runs[0.0]
+    t1, tcp1, _, force1, _ = runs[0.06]
+    assert len(t0) == len(t1) and t1[-1] > 5.0
+    first = int(np.flatnonzero(force0 > PushedTargets.CONTACT_N)[0])
+    # up to the first contact the two episodes are the same (the same pushes)
+    assert np.abs(tcp1[:first] - tcp0[:first]).max() < 1e-6
+    # lifted 30-60 mm off while the expert's command stays at the surface it pressed on;
+    # without the lift the arm stays within a push (8 mm) and the pad's give of its command
+    assert behind[0.06][first:].max() > 0.03, behind[0.06].max()
+    assert behind[0.0][first:].max() < 0.02, behind[0.0].max()
+    # and it came back down: pressing again after the lift
+    lifted = np.flatnonzero(behind[0.06] > 0.03)
+    assert (force1[lifted[-1]:] > 2.0).any()
+
+
+def test_push_lift_from_the_command_line_and_its_errors(tmp_path: Path) -> None:
+    import subprocess
+
+    from tactar.record import load_episode
+    from tests.conftest import tactar_command
+
+    out = tmp_path / "rec"
+    args = [*tactar_command(), "record", "--sim", "--task", "wipe", "--seconds", "1",
+            "--no-cameras", "--no-tactile-images", "--out", str(out), "--push", "0.008"]
+    done = subprocess.run([*args, "--push-in-contact", "along", "--push-lift", "0.05"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    (episode,) = sorted(out.glob("*.mcap"))
+    assert load_episode(episode, images=False).metadata["push_lift_m"] == 0.05
+    for wrong, says in ((["--push-in-contact", "across", "--push-lift", "0.05"],
+                         "--push-lift lengthens"),
+                        (["--push-in-contact", "along", "--push-lift", "0.2"],
+                         "--push-lift must be within")):
+        bad = subprocess.run([*args, *wrong], capture_output=True, text=True, timeout=120)
+        assert bad.returncode == 2 and says in bad.stderr, bad.stderr
+        assert len(bad.stderr.strip().splitlines()) == 1
+    assert sorted(out.glob("*.mcap")) == [episode]
