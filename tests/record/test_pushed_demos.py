@@ -214,8 +214,8 @@ def test_a_lift_takes_the_pressing_tool_well_clear_and_the_expert_comes_back_dow
     def record(lift_m: float) -> Path:
         rec = tmp_path / f"rec-{lift_m}"
         record_sim_episodes(SimRecordConfig(
-            task="wipe", episodes=1, out_dir=rec, seed=6, cameras=False, tactile_images=False,
-            push_m=0.008, push_in_contact="along", push_lift_m=lift_m))
+            task="wipe", episodes=1, out_dir=rec, seed=6, seconds=6.5, cameras=False,
+            tactile_images=False, push_m=0.008, push_in_contact="along", push_lift_m=lift_m))
         return rec
 
     runs = {lift: _arm_and_commands(record(lift)) for lift in (0.0, 0.06)}
@@ -224,7 +224,7 @@ def test_a_lift_takes_the_pressing_tool_well_clear_and_the_expert_comes_back_dow
         behind[lift] = np.einsum("ij,ij->i", cmd - tcp, axis)
     t0, tcp0, _, force0, _ = runs[0.0]
     t1, tcp1, _, force1, _ = runs[0.06]
-    assert len(t0) == len(t1) and t1[-1] > 5.0
+    assert len(t0) == len(t1) and t1[-1] > 6.0
     first = int(np.flatnonzero(force0 > PushedTargets.CONTACT_N)[0])
     # up to the first contact the two episodes are the same (the same pushes)
     assert np.abs(tcp1[:first] - tcp0[:first]).max() < 1e-6
