@@ -75,8 +75,8 @@ class LearningLoad:
             them the data shows the expert following the object when it moves in contact.
         push_m: DART-style pushes of the expert's targets (``tactar record --push``).
         push_in_contact: "any", "across" or "along" (``tactar record --push-in-contact``).
-        push_lift_m: with "along", pushes off a pressed surface lift the arm by up to this
-            much (``tactar record --push-lift``); 0: as long as the others.
+        push_lift_m: with "along", one lift off the pressed surface per demonstration, by
+            up to this much (``tactar record --push-lift``); 0: none.
         placement: "random" (each demonstration's objects placed from its seed) or
             "stratified" (the demonstrations cover the placement ranges evenly:
             ``tactar record --placement stratified``); the evaluation seeds are random.

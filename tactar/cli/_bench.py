@@ -125,8 +125,8 @@ def register(app: typer.Typer) -> None:
             help="any; across: no push along the pressing tool's axis; along: in contact, "
                  "pushes only along it")] = "any",
         push_lift: Annotated[float, typer.Option(
-            help="with --push-in-contact along: pushes off a pressed surface lift the arm "
-                 "by up to this many m (tactar record --push-lift)")] = 0.0,
+            help="with --push-in-contact along: one lift off the pressed surface per "
+                 "demonstration, by up to this many m (tactar record --push-lift)")] = 0.0,
         placement: Annotated[str, typer.Option(
             help="random: each demonstration's objects placed from its seed; stratified: "
                  "the demonstrations cover the placement ranges evenly (tactar record "

@@ -95,9 +95,9 @@ def register(app: typer.Typer) -> None:
                  "axis (into or off the surface); along: in contact, pushes only along it"),
         ] = "any",
         push_lift: Annotated[float, typer.Option(
-            help="with --push-in-contact along: a push off a pressed surface lifts the arm "
-                 "by 0.5-1 times this many m instead (the expert finding the surface again "
-                 "from well clear of it)")] = 0.0,
+            help="with --push-in-contact along: once per episode, soon after the first "
+                 "touch, lift the arm off along the tool by 0.5-1 times this many m (the "
+                 "expert finding the surface again from well clear of it)")] = 0.0,
         placement: Annotated[str, typer.Option(
             help="random: each episode's objects placed from its seed; stratified: the "
                  "episodes cover the task's placement ranges evenly (a Latin hypercube: one "

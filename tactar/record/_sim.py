@@ -93,8 +93,8 @@ class SimRecordConfig:
         if not (0.0 <= self.push_lift_m <= 0.08):
             raise ConfigError(f"--push-lift must be within 0 .. 0.08 m, got {self.push_lift_m}")
         if self.push_lift_m and (self.push_in_contact != "along" or not self.push_m):
-            raise ConfigError("--push-lift lengthens the pushes off a pressed surface: it needs "
-                              "--push and --push-in-contact along")
+            raise ConfigError("--push-lift lifts the arm off a surface it presses on, a push "
+                              "along the tool: it needs --push and --push-in-contact along")
         if not self.push_every_s > 0:
             raise ConfigError(f"push_every_s must be > 0 s, got {self.push_every_s}")
         if self.episodes < 1:

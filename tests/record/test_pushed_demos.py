@@ -252,7 +252,7 @@ def test_push_lift_from_the_command_line_and_its_errors(tmp_path: Path) -> None:
     (episode,) = sorted(out.glob("*.mcap"))
     assert load_episode(episode, images=False).metadata["push_lift_m"] == 0.05
     for wrong, says in ((["--push-in-contact", "across", "--push-lift", "0.05"],
-                         "--push-lift lengthens"),
+                         "--push-lift lifts the arm off"),
                         (["--push-in-contact", "along", "--push-lift", "0.2"],
                          "--push-lift must be within")):
         bad = subprocess.run([*args, *wrong], capture_output=True, text=True, timeout=120)
