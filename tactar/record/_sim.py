@@ -228,14 +228,9 @@ class PushedTargets:
         if arm not in self._push:
             return np.zeros(3)
         start, v = self._push[arm]
-        age = t_s - start
-        if age < self.RAMP_IN_S:
-            return v * (age / self.RAMP_IN_S)
-        if age < self.RAMP_IN_S + self.HOLD_S:
-            return v
-        out = age - self.RAMP_IN_S - self.HOLD_S
-        if out < self.RAMP_OUT_S:
-            return v * (1.0 - out / self.RAMP_OUT_S)
+        pushed = self._ramped(v, t_s - start, self.HOLD_S, self.RAMP_OUT_S)
+        if pushed is not None:
+            return pushed
         del self._push[arm]
         self._next[arm] = t_s + float(self.rng.exponential(self.every_s))
         return np.zeros(3)
@@ -245,30 +240,40 @@ class PushedTargets:
         per episode, 0.2-1.2 s after the arm first presses on something (TCP force above
         ``CONTACT_N``), off along the tool's axis, held, then let down slowly."""
         if arm not in self._lift:
-            if float(np.linalg.norm(state.wrench_tcp[:3])) <= self.CONTACT_N:
+            if not self._pressing(state):
                 return None
             length = float(self._lift_rng.uniform(0.5, 1.0)) * self.lift_m
             self._lift[arm] = (t_s + float(self._lift_rng.uniform(0.2, 1.2)),
                                -length * state.T_world_tcp.rotation[:, 2])
         start, v = self._lift[arm]
         age = t_s - start
-        if age < 0 or age >= self.RAMP_IN_S + self.LIFT_HOLD_S + self.LIFT_OUT_S:
-            return None
+        return None if age < 0 else self._ramped(v, age, self.LIFT_HOLD_S, self.LIFT_OUT_S)
+
+    def _ramped(self, v: np.ndarray, age: float, hold_s: float,
+                out_s: float) -> np.ndarray | None:
+        """``v`` ``age`` s into a push: ramped in over ``RAMP_IN_S``, held ``hold_s``,
+        ramped out over ``out_s``; None once it is over."""
         if age < self.RAMP_IN_S:
             return v * (age / self.RAMP_IN_S)
-        if age < self.RAMP_IN_S + self.LIFT_HOLD_S:
+        if age < self.RAMP_IN_S + hold_s:
             return v
-        return v * (1.0 - (age - self.RAMP_IN_S - self.LIFT_HOLD_S) / self.LIFT_OUT_S)
+        out = age - self.RAMP_IN_S - hold_s
+        return v * (1.0 - out / out_s) if out < out_s else None
+
+    def _pressing(self, state: Any) -> bool:
+        return float(np.linalg.norm(state.wrench_tcp[:3])) > self.CONTACT_N
 
     def set_tcp_target(self, arm: str, T_world_target: Transform) -> Transform | None:
         t_s = float(self.robot.time_s)
         push = self.offset(arm, t_s)
-        lift = self.lift(arm, t_s, self.robot.get_state(arm)) if self.lift_m else None
+        turn = self.in_contact != "any" and bool(push.any())
+        state = self.robot.get_state(arm) if self.lift_m or turn else None
+        lift = self.lift(arm, t_s, state) if self.lift_m else None
         if lift is not None:
             push = lift  # in place of any push meanwhile
-        elif self.in_contact != "any" and push.any():
-            state = self.robot.get_state(arm)
-            if float(np.linalg.norm(state.wrench_tcp[:3])) > self.CONTACT_N:
+        elif turn:
+            assert state is not None
+            if self._pressing(state):
                 axis = state.T_world_tcp.rotation[:, 2]  # the tool's axis, world frame
                 axial = float(push @ axis)
                 if self.in_contact == "across":
